@@ -1,0 +1,2 @@
+# Recordings whose manifest subset is "all": every recording.
+name: all

@@ -1,0 +1,2 @@
+# Recordings whose manifest subset is 'day'.
+name: day

@@ -1,0 +1,2 @@
+# Recordings whose manifest subset is 'evening'.
+name: evening

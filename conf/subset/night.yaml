@@ -1,0 +1,2 @@
+# Recordings whose manifest subset is 'night'.
+name: night

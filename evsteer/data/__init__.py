@@ -1,0 +1,1 @@
+"""Data: raw recordings, synthetic recordings, manifests, samples."""

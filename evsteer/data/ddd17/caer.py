@@ -1,0 +1,98 @@
+"""cAER packet layout of the DAVIS346 stream as stored in raw DDD17/DDD20 recordings.
+
+One row of ``dvs/data`` is ``[host µs as ASCII digits, 28-byte header, payload]``. This module holds the byte
+layout only (constants, dtypes, encoders); decoding whole blocks of rows lives in the reader.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+WIDTH = 346
+HEIGHT = 260
+
+HEADER_DTYPE = np.dtype(
+    [
+        ("etype", "<i2"),
+        ("esource", "<i2"),
+        ("esize", "<i4"),
+        ("eoffset", "<i4"),
+        ("eoverflow", "<i4"),
+        ("ecapacity", "<i4"),
+        ("enumber", "<i4"),
+        ("evalid", "<i4"),
+    ]
+)
+HEADER_SIZE = HEADER_DTYPE.itemsize  # 28
+
+SPECIAL, POLARITY, FRAME, IMU6, IMU9 = 0, 1, 2, 3, 4
+ETYPE_NAMES = {SPECIAL: "special", POLARITY: "polarity", FRAME: "frame", IMU6: "imu6", IMU9: "imu9"}
+
+POLARITY_SIZE = 8
+FRAME_HEADER_SIZE = 36  # nine uint32 words
+FRAME_SIZE = FRAME_HEADER_SIZE + WIDTH * HEIGHT * 2
+IMU6_SIZE = 36
+IMU9_SIZE = 48
+SPECIAL_SIZE = 8
+EVENT_SIZES = {SPECIAL: SPECIAL_SIZE, POLARITY: POLARITY_SIZE, FRAME: FRAME_SIZE, IMU6: IMU6_SIZE, IMU9: IMU9_SIZE}
+
+TS_BITS = 31
+TS_MASK = (1 << TS_BITS) - 1
+
+# special event types (bits 1..7 of the data word)
+TIMESTAMP_WRAP = 0
+TIMESTAMP_RESET = 1
+
+
+def encode_header(
+    etype: int, esize: int, eoverflow: int, capacity: int, number: int, valid: int, eoffset: int = 4, esource: int = 1
+) -> np.ndarray:
+    """One 28-byte packet header as uint8."""
+    header = np.zeros(1, HEADER_DTYPE)
+    header[0] = (etype, esource, esize, eoffset, eoverflow, capacity, number, valid)
+    return header.view(np.uint8)
+
+
+def polarity_words(x: np.ndarray, y: np.ndarray, p: np.ndarray, t: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
+    """(N, 2) uint32 ``[data, ts]`` words of polarity events; ``t`` is the full device time (low 31 bits kept)."""
+    valid_bit = np.ones(len(x), np.uint32) if valid is None else np.asarray(valid, np.uint32) & 1
+    data = (
+        valid_bit
+        | (np.asarray(p, np.uint32) & 1) << 1
+        | (np.asarray(y, np.uint32) & 0x7FFF) << 2
+        | (np.asarray(x, np.uint32) & 0x7FFF) << 17
+    )
+    words = np.empty((len(x), 2), np.uint32)
+    words[:, 0] = data
+    words[:, 1] = np.asarray(t, np.int64) & TS_MASK
+    return words
+
+
+def frame_payload(image: np.ndarray, ts_start_frame: int, ts_end_frame: int, ts_start_exposure: int, ts_end_exposure: int) -> np.ndarray:
+    """Payload of one full-sensor frame event (36-byte header, then uint16 pixels row-major)."""
+    if image.shape != (HEIGHT, WIDTH) or image.dtype != np.uint16:
+        raise ValueError(f"frame must be uint16 {(HEIGHT, WIDTH)}, got {image.dtype} {image.shape}")
+    words = np.array(
+        [1, ts_start_frame, ts_end_frame, ts_start_exposure, ts_end_exposure, WIDTH, HEIGHT, 0, 0], np.int64
+    )
+    header = (words & 0xFFFFFFFF).astype("<u4")
+    return np.concatenate([header.view(np.uint8), image.astype("<u2", copy=False).reshape(-1).view(np.uint8)])
+
+
+def special_payload(kind: int, t: int, data: int = 0) -> np.ndarray:
+    """Payload of one special event (``kind`` in bits 1..7, ``data`` in bits 8..31)."""
+    word = np.array([1 | (kind & 0x7F) << 1 | (data & 0xFFFFFF) << 8, t & TS_MASK], "<u4")
+    return word.view(np.uint8)
+
+
+def imu6_payload(t: np.ndarray, accel: np.ndarray, gyro: np.ndarray, temperature: float = 25.0) -> np.ndarray:
+    """Payload of IMU6 events: info, timestamp, accel xyz, gyro xyz, temperature (9 x 4 bytes each)."""
+    n = len(t)
+    words = np.zeros((n, 9), "<u4")
+    words[:, 0] = 1
+    words[:, 1] = np.asarray(t, np.int64) & TS_MASK
+    floats = words.view("<f4")
+    floats[:, 2:5] = accel
+    floats[:, 5:8] = gyro
+    floats[:, 8] = temperature
+    return words.reshape(-1).view(np.uint8)

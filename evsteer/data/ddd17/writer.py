@@ -1,0 +1,201 @@
+"""Write recordings in the raw DDD17/DDD20 layout, as the original recorder (ddd20-utils ``record.py``) did.
+
+Every stream is a dataset that starts at 2048 rows, grows by 2048 and is chunked in 128-row blocks, so each one
+ends in a zero tail. ``dvs/data`` holds one cAER packet per row, in host arrival order.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from evsteer.data.ddd17 import caer
+
+ALLOC_ROWS = 2048
+CHUNK_ROWS = 128
+
+EVENT_DTYPE = np.dtype([("t", "<i8"), ("x", "<u2"), ("y", "<u2"), ("p", "u1")])
+
+
+@dataclass(frozen=True)
+class ClockModel:
+    """How the host clock sees the device clock: host = offset + device * (1 + drift), plus arrival latency.
+
+    ``latency_us`` is the mean delay from a packet's last timestamp to its arrival on the host and
+    ``jitter_us`` the spread of that delay (uniform), as USB transfers give.
+    """
+
+    offset_us: int = 1_500_000_000_000_000
+    drift_ppm: float = 0.0
+    latency_us: int = 1_000
+    jitter_us: int = 800
+
+    def to_host(self, device_us: np.ndarray | int) -> np.ndarray:
+        device = np.asarray(device_us, np.int64)
+        return self.offset_us + device + np.rint(device * (self.drift_ppm * 1e-6)).astype(np.int64)
+
+
+def _ascii_us(host_us: int) -> np.ndarray:
+    return np.frombuffer(str(int(host_us)).encode("ascii"), np.uint8)
+
+
+def _polarity_packets(events: np.ndarray, packet_events: int, packet_us: int) -> list[tuple[int, np.ndarray, np.ndarray]]:
+    """Cut time-sorted events into packets: at most ``packet_events`` events, ``packet_us`` long, one overflow epoch.
+
+    Returns ``(last device time, header, payload)`` per packet.
+    """
+    t = np.asarray(events["t"], np.int64)
+    if len(t) == 0:
+        return []
+    if np.any(np.diff(t) < 0):
+        raise ValueError("events must be sorted by time")
+    valid = events["valid"] if "valid" in (events.dtype.names or ()) else None
+    words = caer.polarity_words(events["x"], events["y"], events["p"], t, valid)
+    epoch = t >> caer.TS_BITS
+    slot = (t & caer.TS_MASK) // packet_us
+    new_group = np.r_[True, (epoch[1:] != epoch[:-1]) | (slot[1:] != slot[:-1])]
+    group_start = np.flatnonzero(new_group)
+    group_of = np.cumsum(new_group) - 1
+    rank = np.arange(len(t)) - group_start[group_of]
+    new_packet = new_group | (rank % packet_events == 0)
+    starts = np.flatnonzero(new_packet)
+    ends = np.r_[starts[1:], len(t)]
+    packets = []
+    for s, e in zip(starts, ends):
+        n = int(e - s)
+        header = caer.encode_header(caer.POLARITY, caer.POLARITY_SIZE, int(epoch[s]), n, n, n)
+        packets.append((int(t[e - 1]), header, words[s:e].reshape(-1).view(np.uint8)))
+    return packets
+
+
+def _frame_packets(frame_times: np.ndarray, frames: np.ndarray) -> list[tuple[int, np.ndarray, np.ndarray]]:
+    times = np.asarray(frame_times, np.int64)
+    if times.ndim == 1:  # end-of-frame times only: exposure = whole frame of zero length
+        times = np.stack([times, times, times, times], axis=1)
+    if times.shape != (len(frames), 4):
+        raise ValueError(f"frame_times must be (N,) or (N, 4) for {len(frames)} frames, got {times.shape}")
+    packets = []
+    for (t_start, t_end, e_start, e_end), image in zip(times, frames):
+        payload = caer.frame_payload(image, int(t_start), int(t_end), int(e_start), int(e_end))
+        header = caer.encode_header(caer.FRAME, caer.FRAME_SIZE, int(t_end) >> caer.TS_BITS, 1, 1, 1)
+        packets.append((int(t_end), header, payload))
+    return packets
+
+
+def _imu_packets(t_first: int, t_last: int, rate_hz: float, packet_us: int, rng: np.random.Generator):
+    """IMU6 packets carrying a gravity vector plus noise (present in real recordings, unused by the tools)."""
+    times = np.arange(t_first, t_last, int(1e6 / rate_hz), dtype=np.int64)
+    packets = []
+    for slot_times in np.split(times, np.flatnonzero(np.diff(times // packet_us)) + 1):
+        n = len(slot_times)
+        if n == 0:
+            continue
+        accel = np.array([0.0, -1.0, 0.0]) + rng.normal(0, 0.02, (n, 3))
+        gyro = rng.normal(0, 0.5, (n, 3))
+        payload = caer.imu6_payload(slot_times, accel, gyro)
+        header = caer.encode_header(caer.IMU6, caer.IMU6_SIZE, int(slot_times[0]) >> caer.TS_BITS, n, n, n)
+        packets.append((int(slot_times[-1]), header, payload))
+    return packets
+
+
+def _wrap_packets(t_first: int, t_last: int) -> list[tuple[int, np.ndarray, np.ndarray]]:
+    """One TIMESTAMP_WRAP special packet at every device-clock wrap inside the recording."""
+    packets = []
+    for epoch in range((t_first >> caer.TS_BITS) + 1, (t_last >> caer.TS_BITS) + 1):
+        t_wrap = epoch << caer.TS_BITS
+        header = caer.encode_header(caer.SPECIAL, caer.SPECIAL_SIZE, epoch, 1, 1, 1)
+        packets.append((t_wrap, header, caer.special_payload(caer.TIMESTAMP_WRAP, t_wrap)))
+    return packets
+
+
+def _allocated(n: int) -> int:
+    return max(ALLOC_ROWS, -(-n // ALLOC_ROWS) * ALLOC_ROWS)
+
+
+def _write_dvs(group: h5py.Group, host_us: np.ndarray, headers: list[np.ndarray], payloads: list[np.ndarray]) -> None:
+    n = len(host_us)
+    data = group.create_dataset(
+        "data", (_allocated(n), 3), maxshape=(None, 3), chunks=(CHUNK_ROWS, 3), dtype=h5py.vlen_dtype(np.uint8)
+    )
+    stamps = group.create_dataset("timestamp", (_allocated(n),), maxshape=(None,), chunks=(CHUNK_ROWS,), dtype=np.int64)
+    for start in range(0, n, CHUNK_ROWS):
+        stop = min(start + CHUNK_ROWS, n)
+        block = np.empty((stop - start, 3), dtype=object)
+        for i in range(start, stop):
+            block[i - start] = (_ascii_us(host_us[i]), headers[i], payloads[i])
+        data[start:stop] = block
+        stamps[start:stop] = host_us[start:stop]
+
+
+def _write_signal(group: h5py.Group, host_us: np.ndarray, values: np.ndarray) -> None:
+    host_us = np.asarray(host_us, np.int64)
+    values = np.asarray(values, np.float64)
+    if host_us.shape != values.shape or host_us.ndim != 1:
+        raise ValueError(f"signal {group.name}: times and values must be 1-D of one length")
+    n = len(host_us)
+    data = group.create_dataset("data", (_allocated(n), 2), maxshape=(None, 2), chunks=(CHUNK_ROWS, 2), dtype=np.float64)
+    stamps = group.create_dataset("timestamp", (_allocated(n),), maxshape=(None,), chunks=(CHUNK_ROWS,), dtype=np.int64)
+    data[:n] = np.stack([host_us.astype(np.float64), values], axis=1)
+    stamps[:n] = host_us
+
+
+def write_recording(
+    path: str | os.PathLike,
+    events: np.ndarray | Iterable[np.ndarray],
+    *,
+    frames: np.ndarray | None = None,
+    frame_times: np.ndarray | None = None,
+    signals: Mapping[str, tuple[np.ndarray, np.ndarray]] | None = None,
+    clock: ClockModel = ClockModel(),
+    packet_events: int = 4096,
+    packet_us: int = 10_000,
+    imu_rate_hz: float | None = 1000.0,
+    seed: int = 0,
+) -> Path:
+    """Write one raw recording and return its path.
+
+    ``events``: structured array(s) with ``t`` (device µs, int64, sorted; may exceed 2^31, wraps are written),
+    ``x``, ``y``, ``p`` and optionally ``valid`` (0 writes the event with its valid bit cleared); an iterable of such
+    chunks is packed chunk by chunk. ``frames``: uint16 (N, 260, 346) with ``frame_times`` (N,) end-of-frame device µs
+    or (N, 4) ``[start frame, end frame, start exposure, end exposure]``. ``signals``: name -> (host µs, values).
+    Packets arrive on the host ``clock`` after their last timestamp; ``seed`` drives the arrival jitter and IMU noise.
+    The file is written in place: callers that need atomicity write to a temporary name and rename.
+    """
+    rng = np.random.default_rng(seed)
+    chunks = [events] if isinstance(events, np.ndarray) else events
+    packets = []
+    t_first, t_last = None, None
+    for chunk in chunks:
+        if len(chunk) == 0:
+            continue
+        if t_last is not None and chunk["t"][0] < t_last:
+            raise ValueError("event chunks must follow each other in time")
+        t_first = int(chunk["t"][0]) if t_first is None else t_first
+        t_last = int(chunk["t"][-1])
+        packets += _polarity_packets(chunk, packet_events, packet_us)
+    if frames is not None:
+        if frame_times is None:
+            raise ValueError("frames need frame_times")
+        packets += _frame_packets(frame_times, frames)
+    if packets:
+        t_first = min(p[0] for p in packets) if t_first is None else t_first
+        t_last = max(p[0] for p in packets)
+        packets += _wrap_packets(t_first, t_last)
+        if imu_rate_hz:
+            packets += _imu_packets(t_first, t_last, imu_rate_hz, packet_us, rng)
+    last_ts = np.array([p[0] for p in packets], np.int64)
+    order = np.argsort(last_ts, kind="stable")
+    arrival = clock.to_host(last_ts[order]) + clock.latency_us
+    arrival += rng.integers(-(clock.jitter_us // 2), clock.jitter_us // 2 + 1, len(arrival))
+    arrival = np.maximum.accumulate(arrival)  # the recorder appends in arrival order
+
+    with h5py.File(path, "w") as f:
+        _write_dvs(f.create_group("dvs"), arrival, [packets[i][1] for i in order], [packets[i][2] for i in order])
+        for name, (host_us, values) in (signals or {}).items():
+            _write_signal(f.create_group(name), host_us, values)
+    return Path(path)

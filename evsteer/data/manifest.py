@@ -1,0 +1,86 @@
+"""Dataset manifests: which raw recordings a dataset holds and the lighting subset of each.
+
+A manifest is a CSV file (``manifest.csv``) with columns ``file, subset, seed, duration_s, config_hash``; ``file``
+is relative to the manifest's folder (or absolute). Synthetic datasets write one; for real DDD17/DDD20 data the user
+writes it (seed and config_hash left empty), since no public per-recording subset list exists.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+SUBSETS = ("day", "day_sun", "evening", "night")
+ALL = "all"
+COLUMNS = ("file", "subset", "seed", "duration_s", "config_hash")
+
+
+class ManifestError(ValueError):
+    """A manifest that cannot be used; the message names the file and the problem."""
+
+
+@dataclass(frozen=True)
+class ManifestEntry:
+    file: Path
+    subset: str
+    seed: int | None = None
+    duration_s: float | None = None
+    config_hash: str | None = None
+
+
+def read_manifest(path: str | os.PathLike) -> list[ManifestEntry]:
+    """Entries of a manifest, with ``file`` resolved against the manifest's folder."""
+    path = Path(path)
+    if not path.is_file():
+        raise ManifestError(f"{path}: no manifest file")
+    with open(path, newline="") as f:
+        reader = csv.DictReader(f)
+        missing = {"file", "subset"} - set(reader.fieldnames or ())
+        if missing:
+            raise ManifestError(f"{path}: missing column(s) {sorted(missing)} (expected {', '.join(COLUMNS)})")
+        entries = []
+        for line, row in enumerate(reader, start=2):
+            subset = (row.get("subset") or "").strip()
+            if subset not in SUBSETS:
+                raise ManifestError(f"{path}:{line}: subset '{subset}' is not one of {', '.join(SUBSETS)}")
+            try:
+                seed = int(row["seed"]) if row.get("seed") else None
+                duration = float(row["duration_s"]) if row.get("duration_s") else None
+            except ValueError as exc:
+                raise ManifestError(f"{path}:{line}: {exc}") from None
+            entries.append(
+                ManifestEntry(path.parent / row["file"].strip(), subset, seed, duration, row.get("config_hash") or None)
+            )
+    if not entries:
+        raise ManifestError(f"{path}: the manifest lists no recordings")
+    return entries
+
+
+def write_manifest(path: str | os.PathLike, entries: Iterable[ManifestEntry]) -> Path:
+    """Write a manifest atomically (temporary name, then rename); files are stored relative to its folder."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(COLUMNS)
+        for e in entries:
+            file = Path(e.file)
+            rel = os.path.relpath(file, path.parent) if file.is_absolute() else str(file)
+            writer.writerow([rel, e.subset, "" if e.seed is None else e.seed,
+                             "" if e.duration_s is None else f"{e.duration_s:g}", e.config_hash or ""])
+    os.replace(tmp, path)
+    return path
+
+
+def select_subset(entries: Sequence[ManifestEntry], subset: str, source: str | os.PathLike = "manifest") -> list[ManifestEntry]:
+    """Entries of one lighting subset, or all of them for ``"all"``."""
+    if subset != ALL and subset not in SUBSETS:
+        raise ManifestError(f"{source}: unknown subset '{subset}' (choose from {', '.join(SUBSETS + (ALL,))})")
+    chosen = [e for e in entries if subset == ALL or e.subset == subset]
+    if not chosen:
+        present = sorted({e.subset for e in entries})
+        raise ManifestError(f"{source}: no recordings of subset '{subset}' (subsets present: {', '.join(present)})")
+    return chosen
