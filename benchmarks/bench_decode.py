@@ -1,0 +1,150 @@
+"""Decode speed of raw recordings: Recording.events() vs a per-packet decoder, measured in one run.
+
+    python benchmarks/bench_decode.py [--seconds 60] [--rate 1e6]
+
+Writes a recording (default 60 s at ~1 M events/s) to a temporary folder, then prints events per second of
+``Recording.events()`` (HDF5 reading included) next to a straightforward per-packet decoder (one h5py read and one
+NumPy decode per row), their ratio, the time to read only the rows, and the peak memory of iterating the recording
+in one-second windows against reading it whole (resident set, VmHWM). Targets: >= 50 M events/s on one core, >= 4x the per-packet decoder.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from evsteer.data.ddd17 import EVENT_DTYPE, Recording, write_recording
+from evsteer.data.ddd17 import caer
+from evsteer.data.ddd17.reader import _fresh_events
+
+
+def synthetic_events(seconds: float, rate: float, seed: int = 0) -> list[np.ndarray]:
+    """Random events in one-second chunks (bounded memory while writing)."""
+    rng = np.random.default_rng(seed)
+    chunks = []
+    t0 = (1 << 31) - int(seconds * 5e5)  # a wrap in the middle
+    for s in range(int(seconds)):
+        n = int(rate)
+        ev = np.empty(n, EVENT_DTYPE)
+        ev["t"] = np.sort(rng.integers(t0 + s * 1_000_000, t0 + (s + 1) * 1_000_000, n))
+        ev["x"] = rng.integers(0, 346, n)
+        ev["y"] = rng.integers(0, 260, n)
+        ev["p"] = rng.integers(0, 2, n)
+        chunks.append(ev)
+    return chunks
+
+
+def per_packet_decode(path: Path) -> int:
+    """The baseline: read each row with h5py and decode its packet with NumPy, one row at a time."""
+    parts = []
+    with h5py.File(path) as f:
+        data, stamps = f["dvs/data"], f["dvs/timestamp"]
+        n = int(np.flatnonzero(stamps[:] > 0)[-1]) + 1
+        for i in range(n):
+            _, header, payload = data[i]
+            h = header.view(caer.HEADER_DTYPE)[0]
+            if h["etype"] != caer.POLARITY:
+                continue
+            words = payload[: h["enumber"] * 8].view("<u4").reshape(-1, 2)
+            d = words[:, 0]
+            ev = np.empty(len(d), EVENT_DTYPE)
+            ev["t"] = (np.int64(h["eoverflow"]) << 31) | words[:, 1].astype(np.int64)
+            ev["x"], ev["y"], ev["p"] = d >> 17, (d >> 2) & 0x7FFF, (d >> 1) & 1
+            parts.append(ev[(d & 1) == 1])
+    return len(np.concatenate(parts))
+
+
+def read_rows_only(path: Path) -> float:
+    start = time.perf_counter()
+    with h5py.File(path) as f:
+        data = f["dvs/data"]
+        for a in range(0, len(data), 2048):
+            data[a : a + 2048, 1:]
+    return time.perf_counter() - start
+
+
+def peak_rss_growth(run) -> int:
+    """Growth of the peak resident set (VmHWM, reset first through /proc/self/clear_refs) while ``run()`` runs."""
+
+    def rss(field: str) -> int:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith(field):
+                return int(line.split()[1]) * 1024
+        raise RuntimeError(field)
+
+    Path("/proc/self/clear_refs").write_text("5")
+    before = rss("VmRSS:")
+    run()
+    return rss("VmHWM:") - before
+
+
+def windowed_peak(path: Path) -> tuple[int, int]:
+    """Peak memory growth (bytes) of iterating in 1 s windows, and of one whole read."""
+    counts = []
+    with Recording(path) as rec:
+        start, end = rec.host_span_us
+
+        def windows():
+            counts.append(sum(len(rec.events(t, t + 1_000_000)) for t in range(start - 1_000_000, end, 1_000_000)))
+
+        windowed = peak_rss_growth(windows)
+        full = peak_rss_growth(lambda: counts.append(len(rec.events())))
+    assert counts[0] == counts[1], counts
+    return windowed, full
+
+
+def output_floor(n: int) -> float:
+    """Seconds to allocate and fill an n-event result from ready columns: the first-touch cost of the output."""
+    t = np.arange(n, dtype=np.int64)
+    x = np.ones(n, np.uint16)
+    p = np.ones(n, np.uint8)
+    start = time.perf_counter()
+    out = _fresh_events(n)
+    for a in range(0, n, 1 << 17):
+        part = out[a : a + (1 << 17)]
+        part["t"], part["x"], part["y"], part["p"] = t[a : a + (1 << 17)], x[a : a + (1 << 17)], x[a : a + (1 << 17)], p[a : a + (1 << 17)]
+    return time.perf_counter() - start
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--seconds", type=float, default=60.0)
+    parser.add_argument("--rate", type=float, default=1e6, help="events per second")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "rec_bench.hdf5"
+        t = time.perf_counter()
+        write_recording(path, synthetic_events(args.seconds, args.rate), imu_rate_hz=1000.0)
+        print(f"wrote {path.stat().st_size / 1e9:.2f} GB ({args.seconds:.0f} s at {args.rate:.2g} ev/s) "
+              f"in {time.perf_counter() - t:.1f} s")
+        read_rows_only(path)  # warm the page cache for both decoders alike
+        rows_s = read_rows_only(path)
+        t = time.perf_counter()
+        with Recording(path) as rec:
+            n = len(rec.events())
+        ours = time.perf_counter() - t
+        t = time.perf_counter()
+        n_base = per_packet_decode(path)
+        base = time.perf_counter() - t
+        assert n == n_base, (n, n_base)
+        windowed, full = windowed_peak(path)
+        floor = output_floor(n)
+    print(f"events                      {n:,}")
+    print(f"rows read only (h5py)       {rows_s:6.2f} s")
+    print(f"Recording.events()          {ours:6.2f} s  {n / ours / 1e6:7.1f} M events/s  (target >= 50)")
+    print(f"per-packet decoder          {base:6.2f} s  {n / base / 1e6:7.1f} M events/s")
+    print(f"ratio                       {base / ours:6.1f}x  (target >= 4x)")
+    print(f"  of which the output's first touch {floor:5.2f} s (allocate + fill {n * 13 / 1e6:,.0f} MB from ready "
+          f"columns); without it {n / (ours - floor) / 1e6:.1f} M events/s")
+    print(f"peak memory growth, 1 s windows {windowed / 1e6:7.1f} MB   whole read {full / 1e6:7.1f} MB")
+    print(f"threads: OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')} (decode is single-threaded NumPy)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,72 @@
+"""evsteer-inspect FILE [--json]: what is in a raw DDD17/DDD20 recording, before using it."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from evsteer.data.ddd17.example import write_example_recording
+from evsteer.data.ddd17.reader import Recording, RecordingError
+from evsteer.data.ddd17.summary import summarize_recording
+
+
+def format_summary(s: dict) -> str:
+    """Human-readable lines of a recording summary."""
+    ev, fr, clk, sk = s["events"], s["frames"], s["clock"], s["skipped"]
+
+    def num(v, fmt="{:,.0f}"):
+        return "n/a" if v is None else fmt.format(v)
+
+    lines = [
+        f"file        {s['file']} ({s['size_bytes'] / 1e6:,.1f} MB)",
+        f"duration    {s['duration_s']:.3f} s",
+        f"events      {ev['count']:,}  mean {num(ev['mean_rate_ev_s'])} ev/s  peak {num(ev['peak_rate_ev_s'])} ev/s"
+        f" (1 s bins)  ON {num(ev['on_fraction'], '{:.1%}')}",
+        f"frames      {fr['count']:,}  {num(fr['rate_hz'], '{:.2f}')} Hz",
+        f"steering    {num(s['steering_deg'] and s['steering_deg'][0], '{:.1f}')} .. "
+        f"{num(s['steering_deg'] and s['steering_deg'][1], '{:.1f}')} deg",
+        f"speed       {num(s['speed_kmh'] and s['speed_kmh'][0], '{:.1f}')} .. "
+        f"{num(s['speed_kmh'] and s['speed_kmh'][1], '{:.1f}')} km/h",
+        f"clock       host = device + {clk['offset_us']:,.0f} us, drift {clk['drift_ppm']:+.2f} ppm, "
+        f"residual MAD {clk['residual_mad_us']:.0f} us, max {clk['residual_max_us']:.0f} us "
+        f"({clk['packets_used']} packets, {clk['packets_rejected']} rejected)",
+        f"wraps       {s['clock_wraps']} clock wrap(s), {s['timestamp_resets']} reset(s)",
+        f"packets     {', '.join(f'{k} {v:,}' for k, v in s['packets'].items())}",
+        f"skipped     {sk['damaged_packets']} damaged packet(s), {sk['invalid_events']:,} invalid event(s), "
+        f"{sk['out_of_bounds_events']:,} out-of-sensor event(s), {sk['imu_packets']:,} IMU packet(s), "
+        f"{sk['empty_rows']} empty row(s), special events {sk['special_events'] or 'none'}",
+        f"rows        {s['rows']['data']:,} data rows, {s['rows']['zero_tail']:,} zero-tail rows",
+        "signals",
+    ]
+    for name, sig in s["signals"].items():
+        lines.append(
+            f"  {name:<32} {sig['samples']:>7,} samples  {num(sig['min'], '{:.3f}')} .. {num(sig['max'], '{:.3f}')}"
+            f"  {num(sig['rate_hz'], '{:.1f}')} Hz"
+        )
+    lines += [f"  damage: {d}" for d in sk["damage_examples"]]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="evsteer-inspect", description=__doc__)
+    parser.add_argument("file", help="raw recording (rec*.hdf5)")
+    parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    parser.add_argument(
+        "--write-example", action="store_true", help="first write a small example recording to FILE, then inspect it"
+    )
+    args = parser.parse_args(argv)
+    try:
+        if args.write_example:
+            write_example_recording(args.file)
+        with Recording(args.file) as rec:
+            summary = summarize_recording(rec)
+    except (RecordingError, OSError) as exc:
+        print(f"evsteer-inspect: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(summary) if args.json else format_summary(summary))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

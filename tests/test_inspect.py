@@ -1,0 +1,59 @@
+"""evsteer-inspect: the summary a user reads before using a recording, as text and as JSON."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from evsteer.cli.inspect import main
+from evsteer.data.ddd17.example import write_example_recording
+
+
+@pytest.fixture(scope="module")
+def example(tmp_path_factory):
+    return write_example_recording(tmp_path_factory.mktemp("rec") / "rec1500000000.hdf5", seconds=3.0,
+                                   rate_hz=100_000, fps=20.0)
+
+
+def test_json_summary_describes_the_recording(example, capsys):
+    assert main([str(example), "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["events"]["count"] == 300_000
+    assert s["duration_s"] == pytest.approx(3.0, abs=0.01)
+    assert s["events"]["mean_rate_ev_s"] == pytest.approx(100_000, rel=0.01)
+    assert s["events"]["peak_rate_ev_s"] >= s["events"]["mean_rate_ev_s"] * 0.99
+    assert s["frames"]["count"] == 60 and s["frames"]["rate_hz"] == pytest.approx(20.0, rel=0.01)
+    assert s["signals"]["steering_wheel_angle"]["samples"] == 30
+    assert s["steering_deg"][0] == pytest.approx(-30, abs=1) and s["steering_deg"][1] == pytest.approx(30, abs=1)
+    assert s["speed_kmh"] == pytest.approx([30.0, 50.0], abs=0.5)
+    assert s["clock_wraps"] == 1
+    assert abs(s["clock"]["drift_ppm"] - 20.0) < 60 and s["clock"]["residual_max_us"] < 1_000
+    assert s["skipped"]["damaged_packets"] == 0 and s["skipped"]["imu_packets"] > 0
+    assert s["rows"]["zero_tail"] > 0
+
+
+def test_text_summary_has_one_line_per_topic(example, capsys):
+    assert main([str(example)]) == 0
+    out = capsys.readouterr().out
+    for label in ("duration", "events", "frames", "steering", "speed", "clock", "wraps", "skipped", "signals"):
+        assert any(line.startswith(label) for line in out.splitlines()), label
+    assert "300,000" in out and "1 clock wrap(s)" in out and "vehicle_speed" in out
+
+
+def test_bad_file_prints_one_line_and_exits_2(tmp_path):
+    bad = tmp_path / "broken.hdf5"
+    bad.write_bytes(b"\x00" * 100)
+    proc = subprocess.run([sys.executable, "-m", "evsteer.cli.inspect", str(bad)], capture_output=True, text=True)
+    assert proc.returncode == 2
+    assert proc.stdout == ""
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "broken.hdf5" in lines[0] and "not an HDF5 file" in lines[0]
+
+
+def test_write_example_then_inspect(tmp_path, capsys):
+    path = tmp_path / "example.hdf5"
+    assert main([str(path), "--write-example", "--json"]) == 0
+    assert path.is_file() and json.loads(capsys.readouterr().out)["events"]["count"] > 0
