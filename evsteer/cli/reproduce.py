@@ -1,0 +1,78 @@
+"""evsteer-reproduce TABLE [OVERRIDE ...]: run a paper table's sweep (Hydra multirun), then write the table.
+
+    evsteer-reproduce table1                          # synthetic data, cpu preset: results/table1.md and figures
+    evsteer-reproduce table3 preset=smoke seeds=3     # seeds=N runs seeds 0..N-1; seeds=0,4,7 runs those
+    evsteer-reproduce table2 dataset=ddd17 preset=paper hydra/launcher=submitit_slurm
+    evsteer-reproduce all
+
+Every override goes to ``evsteer-train table=TABLE ...`` unchanged. Cells that already have a finished run with
+the same resolved config are not trained again, so an interrupted table resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import os
+import shlex
+import subprocess
+import sys
+
+from hydra import compose, initialize_config_dir
+
+from evsteer.cli.table import build_table
+from evsteer.paths import CONF_DIR, PROJECT_ROOT, RESULTS_DIR
+from evsteer.tables.spec import TABLES
+
+
+def seed_override(value: str) -> str:
+    """``seeds=3`` -> ``seed=0,1,2``; ``seeds=0,4`` -> ``seed=0,4``."""
+    seeds = value.split(",")
+    if len(seeds) == 1 and seeds[0].isdigit():
+        count = int(seeds[0])
+        if count < 1:
+            raise ValueError(f"seeds={value}: need at least one seed")
+        seeds = [str(s) for s in range(count)]
+    if not all(s.strip().isdigit() for s in seeds):
+        raise ValueError(f"seeds={value}: give a count (seeds=3) or a list of seeds (seeds=0,4,7)")
+    return "seed=" + ",".join(s.strip() for s in seeds)
+
+
+def tracking_uri(table: str, overrides: list[str]) -> str:
+    """The store the sweep's runs go to, as the composed train config says."""
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        cfg = compose("train", overrides=[f"table={table}", *(o for o in overrides if not o.startswith("hydra"))])
+    return cfg.logger.tracking_uri
+
+
+def reproduce(table: str, overrides: list[str], command: str) -> int:
+    sweep_id = f"{table}-{dt.datetime.now(dt.timezone.utc):%Y%m%dT%H%M%S%f}"
+    args = [f"table={table}", f"table.sweep_id={sweep_id}",
+            f"hydra.sweep.dir={PROJECT_ROOT}/multirun/{table}/{sweep_id}", *overrides]
+    print(f"evsteer-reproduce: sweep {sweep_id}: evsteer-train {shlex.join(args)}", flush=True)
+    env = {**os.environ, "EVSTEER_COMMAND": command}
+    code = subprocess.call([sys.executable, "-m", "evsteer.training.train", *args], env=env)
+    if code != 0:
+        print(f"evsteer-reproduce: the sweep of {table} failed (exit {code}); finished cells are kept, re-run the "
+              f"same command to resume", file=sys.stderr)
+    build_table(table, tracking_uri(table, overrides), RESULTS_DIR, sweep_id, command)
+    return code
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if not argv or argv[0] not in TABLES + ("all",):
+        print(__doc__.strip(), file=sys.stderr)
+        print(f"\nevsteer-reproduce: first argument must be one of {', '.join(TABLES + ('all',))}", file=sys.stderr)
+        return 2
+    try:
+        overrides = [seed_override(a.split("=", 1)[1]) if a.startswith("seeds=") else a for a in argv[1:]]
+    except ValueError as exc:
+        print(f"evsteer-reproduce: {exc}", file=sys.stderr)
+        return 2
+    command = "evsteer-reproduce " + shlex.join(argv)
+    codes = [reproduce(t, overrides, command) for t in (TABLES if argv[0] == "all" else argv[:1])]
+    return max(codes)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

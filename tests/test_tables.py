@@ -1,0 +1,207 @@
+"""Paper tables: grids, aggregation from a tracking store, table files and figures."""
+
+from __future__ import annotations
+
+import csv
+import time
+
+import numpy as np
+import pytest
+from hydra import compose, initialize_config_dir
+from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+from hydra.core.override_parser.overrides_parser import OverridesParser
+from mlflow.tracking import MlflowClient
+
+import evsteer.paths  # noqa: F401  (registers the project_root resolver)
+from evsteer.cli.reproduce import seed_override
+from evsteer.paths import CONF_DIR
+from evsteer.tables.aggregate import collect
+from evsteer.tables.figures import figure6, figure7, figure8, relative_error_by_angle
+from evsteer.tables.render import render_markdown, write_table
+from evsteer.tables.spec import TABLES, load_table_spec
+
+EXPECTED = {
+    "table1": {(t, "events") for t in ("10", "25", "50", "100", "200")},
+    **{f"table{n}": {(m, x) for m in ("resnet18", "resnet50") for x in ("grayscale", "diff", "events")} for n in range(2, 6)},
+    "table6": {(a, "all") for a in ("bojarski", "cnn_lstm", "resnet18", "resnet50_imagenet", "resnet50_random")},
+}
+SUBSETS = {"table1": "day_sun", "table2": "day", "table3": "day_sun", "table4": "evening", "table5": "night",
+           "table6": "all"}
+
+
+def sweep_jobs(table: str, extra: tuple[str, ...] = ()) -> list:
+    """Compose every job of a table's multirun exactly as Hydra's basic sweeper expands it."""
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        cfg = compose("train", overrides=[f"table={table}"], return_hydra_config=True)
+        params = [f"{k}={v}" for k, v in cfg.hydra.sweeper.params.items()]
+        parser = OverridesParser.create()
+        swept = {o.key_or_group for o in parser.parse_overrides(list(extra))}
+        params = [p for p in params if p.split("=")[0].lstrip("+") not in swept]
+        batches = BasicSweeper.split_arguments(parser.parse_overrides(params + list(extra)), max_batch_size=None)
+        return [compose("train", overrides=[f"table={table}", *job]) for batch in batches for job in batch]
+
+
+@pytest.mark.parametrize("table", TABLES)
+def test_each_table_sweeps_exactly_its_cells(table):
+    jobs = sweep_jobs(table)
+    cells = [(str(j.table.row), str(j.table.column)) for j in jobs]
+    assert len(cells) == len(EXPECTED[table]) and set(cells) == EXPECTED[table]
+    assert {j.subset.name for j in jobs} == {SUBSETS[table]}
+    spec = load_table_spec(table)
+    assert set(spec.cells) == EXPECTED[table] and set(spec.paper) == EXPECTED[table]
+
+
+def test_table_contents_match_the_paper_protocol():
+    t1 = sweep_jobs("table1")
+    assert {j.model.name for j in t1} == {"resnet50"} and {j.modality.name for j in t1} == {"events"}
+    assert sorted(j.modality.window_ms for j in t1) == [10, 25, 50, 100, 200]
+    t3 = sweep_jobs("table3")
+    assert {j.modality.window_ms for j in t3} == {50}
+    t6 = {j.table.row: j for j in sweep_jobs("table6")}
+    assert (t6["bojarski"].model.name, t6["bojarski"].modality.name) == ("pilotnet", "grayscale")
+    assert (t6["cnn_lstm"].model.name, t6["cnn_lstm"].modality.name) == ("cnn_lstm", "grayscale")
+    assert (t6["resnet50_imagenet"].init.name, t6["resnet50_random"].init.name) == ("imagenet", "random")
+    assert all(j.modality.name == "events" for k, j in t6.items() if k.startswith("resnet"))
+    assert "fallback" not in t6["resnet50_imagenet"].init  # its row must say the weights were unavailable
+
+
+def test_seeds_and_overrides_multiply_and_replace_the_grid():
+    jobs = sweep_jobs("table1", ("seed=0,1,2", "modality.window_ms=10,50"))
+    assert len(jobs) == 6 and {(j.modality.window_ms, j.seed) for j in jobs} == {(t, s) for t in (10, 50) for s in range(3)}
+    assert seed_override("3") == "seed=0,1,2" and seed_override("0,4") == "seed=0,4"
+    with pytest.raises(ValueError, match="seeds=x"):
+        seed_override("x")
+
+
+def test_paper_numbers_are_the_published_ones():
+    assert load_table_spec("table1").paper[("50", "events")] == (0.805, 9.47)
+    assert load_table_spec("table2").paper[("resnet18", "grayscale")] == (0.047, 4.57)
+    assert load_table_spec("table5").paper[("resnet50", "events")] == (0.753, 3.82)
+    assert load_table_spec("table6").paper[("resnet50_imagenet", "all")] == (0.826, 4.10)
+
+
+# ------------------------------------------------------------------ a store with known runs
+@pytest.fixture
+def store(tmp_path):
+    client = MlflowClient(tracking_uri=f"sqlite:///{tmp_path}/mlflow.db")
+    experiment = client.create_experiment("synthetic", artifact_location=str(tmp_path / "artifacts"))
+    return client, experiment, tmp_path
+
+
+def add_run(client, experiment, table, row, column, seed, sweep, eva=None, rmse=None, status="FINISHED", **tags):
+    run = client.create_run(experiment, tags={"table": table, "row": row, "column": column, "seed": str(seed),
+                                              "sweep_id": sweep, "dataset": "synthetic", "dataset_kind": "synthetic",
+                                              "preset": "cpu", "init": "random", **tags})
+    if eva is not None:
+        client.log_metric(run.info.run_id, "test/eva", eva)
+        client.log_metric(run.info.run_id, "test/rmse_deg", rmse)
+    client.set_terminated(run.info.run_id, status)
+    time.sleep(0.002)  # distinct start times
+    return run.info.run_id
+
+
+def fill_table1(client, experiment, sweep, seeds=(0,), skip=()):
+    for i, t in enumerate(("10", "25", "50", "100", "200")):
+        for s in seeds:
+            if (t, s) not in skip:
+                add_run(client, experiment, "table1", t, "events", s, sweep, eva=0.5 + 0.01 * i + 0.1 * s, rmse=10 - i)
+
+
+def test_aggregation_takes_the_latest_complete_sweep_and_ignores_failed_and_duplicate_runs(store):
+    client, experiment, _ = store
+    fill_table1(client, experiment, "old", seeds=(0, 1))
+    add_run(client, experiment, "table1", "50", "events", 0, "old", eva=-5.0, rmse=99.0, status="FAILED")
+    add_run(client, experiment, "table1", "50", "events", 1, "old", eva=0.9, rmse=1.0)  # re-run of a cell: latest wins
+    fill_table1(client, experiment, "newer-incomplete", skip={("200", 0)})
+    add_run(client, experiment, "table2", "resnet18", "events", 0, "other", eva=0.1, rmse=1.0)
+    result = collect(client, load_table_spec("table1"))
+    assert result.sweep_id == "old" and result.complete
+    cell = result.cells[("50", "events")]
+    assert cell.seeds == ["0", "1"]  # one run per seed, never duplicated
+    assert cell.mean("eva") == pytest.approx((0.52 + 0.9) / 2) and cell.std("eva") == pytest.approx(np.std([0.52, 0.9], ddof=1))
+    assert result.cells[("10", "events")].mean("rmse_deg") == pytest.approx(10.0)
+    chosen = collect(client, load_table_spec("table1"), sweep_id="newer-incomplete")
+    assert not chosen.complete and not chosen.cells[("200", "events")].runs
+    with pytest.raises(ValueError, match="no finished runs of table1 in sweep 'nope'"):
+        collect(client, load_table_spec("table1"), sweep_id="nope")
+
+
+def test_a_resumed_sweep_adopts_the_runs_it_skipped(store):
+    client, experiment, _ = store
+    fill_table1(client, experiment, "first", skip={("100", 0), ("200", 0)})
+    for t in ("10", "25", "50"):  # the resumed sweep skips these cells and records itself on their runs
+        run = [r for r in collect(client, load_table_spec("table1"), "first").cells[(t, "events")].runs][0]
+        client.set_tag(run.info.run_id, "sweeps", "first,second")
+    for i, t in ((3, "100"), (4, "200")):
+        add_run(client, experiment, "table1", t, "events", 0, "second", eva=0.5 + 0.01 * i, rmse=10 - i)
+    result = collect(client, load_table_spec("table1"))
+    assert result.sweep_id == "second" and result.complete and len(result.runs) == 5
+
+
+def test_table_files_show_ours_beside_the_paper_and_mark_missing_cells(store):
+    client, experiment, tmp = store
+    fill_table1(client, experiment, "s", seeds=(0, 1), skip={("200", 0), ("200", 1)})
+    result = collect(client, load_table_spec("table1"), "s")
+    md, csv_path = write_table(result, tmp / "results", command="evsteer-table table1")
+    text = md.read_text()
+    assert text.startswith("# Table 1: ResNet50 on the day_sun subset")
+    for needed in ("Dataset: synthetic (synthetic recordings", "Training preset: cpu", "Seeds: 0, 1", "Commit:",
+                   "Sweep: s", "`evsteer-table table1`", "not, and do not estimate, the paper's numbers"):
+        assert needed in text, needed
+    line_50 = next(line for line in text.splitlines() if line.startswith("| 50 ms"))
+    assert "0.805" in line_50 and "9.47°" in line_50 and "±" in line_50
+    line_200 = next(line for line in text.splitlines() if line.startswith("| 200 ms"))
+    assert line_200.count("missing") == 2 and "0.457" in line_200
+    rows = list(csv.DictReader(open(csv_path)))
+    assert len(rows) == 10
+    missing = [r for r in rows if r["row"] == "200"]
+    assert all(r["status"] == "missing" and r["ours_mean"] == "" for r in missing)
+    ok = next(r for r in rows if r["row"] == "10" and r["metric"] == "eva")
+    assert float(ok["ours_mean"]) == pytest.approx(0.55) and ok["n_seeds"] == "2" and float(ok["paper"]) == 0.79
+
+
+def test_unavailable_imagenet_row_says_so_instead_of_a_number(store):
+    client, experiment, _ = store
+    for key in ("bojarski", "cnn_lstm", "resnet18", "resnet50_random"):
+        add_run(client, experiment, "table6", key, "all", 0, "s6", eva=0.3, rmse=5.0)
+    add_run(client, experiment, "table6", "resnet50_imagenet", "all", 0, "s6",
+            unavailable="ImageNet weights unavailable")
+    result = collect(client, load_table_spec("table6"))
+    assert result.complete
+    text = render_markdown(result, "evsteer-table table6")
+    row = next(line for line in text.splitlines() if "ImageNet init" in line)
+    assert "n/a (ImageNet weights unavailable)" in row and "0.826" in row
+    assert "| Input |" in text or "Input" in text.splitlines()[text.splitlines().index(next(
+        line for line in text.splitlines() if line.startswith("| Architecture")))]
+
+
+def test_figures_are_written_from_predictions_and_loss_curves(store):
+    client, experiment, tmp = store
+    rng = np.random.default_rng(0)
+    for i, t in enumerate(("10", "25", "50", "100", "200")):
+        run_id = add_run(client, experiment, "table1", t, "events", 0, "f", eva=0.5, rmse=5.0 + i)
+        truth = rng.normal(0, 20, 400)
+        path = tmp / "test_predictions.csv"
+        with open(path, "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(["t_us", "truth_deg", "prediction_deg", "speed_kmh"])
+            w.writerows((k, a, a + rng.normal(0, 2 + i), 30.0) for k, a in enumerate(truth))
+        client.log_artifact(run_id, str(path))
+    for key in ("resnet50_random", "resnet50_imagenet"):
+        run_id = add_run(client, experiment, "table6", key, "all", 0, "f6", eva=0.5, rmse=5.0)
+        for step in range(5):
+            client.log_metric(run_id, "train/loss", 1.0 / (step + 1), step=step)
+    table1 = collect(client, load_table_spec("table1"))
+    table6 = collect(client, load_table_spec("table6"), "f6")
+    out = tmp / "figs"
+    out.mkdir()
+    for path in (figure6(client, table1, out / "f6.png"), figure7(table1, out / "f7.png"),
+                 figure8(client, table6, out / "f8.png")):
+        assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 10_000
+
+
+def test_relative_error_bins():
+    truth = np.array([1.0, 3.0, 30.0, -30.0, 0.0])
+    centres, medians = relative_error_by_angle(truth, truth * 1.5)
+    assert np.nanmax(medians) == pytest.approx(0.5) and np.isnan(medians[-1])
+    assert len(centres) == len(medians)
