@@ -1,0 +1,27 @@
+"""``evsteer-prepare``: prepare (or reuse) the cached samples of a dataset for one modality and integration time."""
+
+from __future__ import annotations
+
+import json
+import logging
+
+import hydra
+from omegaconf import DictConfig
+
+from evsteer.paths import CONF_DIR
+from evsteer.data.prepare import prepare
+
+log = logging.getLogger(__name__)
+
+
+@hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="prepare")
+def main(cfg: DictConfig) -> None:
+    data = prepare(cfg)
+    summary = {k: data.info[k] for k in ("modality", "window_us", "n_samples", "n_sequences", "label_stats",
+                                          "event_clip", "prepared_now", "prepare_timing_s", "cache_dir")}
+    summary["input_shape"] = list(data.input_shape)
+    log.info("prepared %s", json.dumps(summary, indent=2))
+
+
+if __name__ == "__main__":
+    main()

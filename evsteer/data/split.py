@@ -1,0 +1,92 @@
+"""The protocol on windows: alternating train/test sequences, a validation split of whole training sequences, the
+training filters, and the label normalisation (Maqueda et al., Sections 3.2.1 and 4.1)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+def alternating_sequences(t_start: np.ndarray, t_origin: int, train_us: int, test_us: int) -> tuple[np.ndarray, np.ndarray]:
+    """Sequence of each window of one recording, cut from ``t_origin`` as train_us train, test_us test, train, ...
+
+    A window belongs to the sequence its start falls in. Returns ``(sequence id, is_train)``; ids count the
+    sequences from 0 in time order (even = train, odd = test).
+    """
+    if train_us <= 0 or test_us <= 0:
+        raise ValueError(f"sequence lengths must be > 0, got train {train_us} µs, test {test_us} µs")
+    offset = np.asarray(t_start, np.int64) - int(t_origin)
+    cycle, phase = np.divmod(offset, train_us + test_us)
+    is_train = phase < train_us
+    return 2 * cycle + (~is_train), is_train
+
+
+def choose_validation(train_sequences: np.ndarray, fraction: float, rng: np.random.Generator) -> np.ndarray:
+    """A random ``fraction`` of the given (unique) training sequence ids, at least one when fraction > 0 and
+    at least two sequences exist, so that training keeps at least one."""
+    if not 0.0 <= fraction < 1.0:
+        raise ValueError(f"validation fraction must be in [0, 1), got {fraction}")
+    n = len(train_sequences)
+    n_val = int(round(fraction * n))
+    if fraction > 0 and n >= 2:
+        n_val = min(max(n_val, 1), n - 1)
+    else:
+        n_val = min(n_val, max(n - 1, 0))
+    return np.sort(rng.choice(train_sequences, n_val, replace=False)) if n_val else np.zeros(0, train_sequences.dtype)
+
+
+@dataclass(frozen=True)
+class SampleFilter:
+    """Which samples a split keeps: speed at least ``min_speed_kmh`` (None: no limit), and only a random
+    ``small_angle_keep`` share of those with |angle| < ``small_angle_deg`` (None: keep all)."""
+
+    min_speed_kmh: float | None = None
+    small_angle_deg: float | None = None
+    small_angle_keep: float = 1.0
+
+    def keep(self, angle_deg: np.ndarray, speed_kmh: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        keep = np.ones(len(angle_deg), bool)
+        if self.min_speed_kmh is not None:
+            keep &= speed_kmh >= self.min_speed_kmh
+        if self.small_angle_deg is not None and self.small_angle_keep < 1.0:
+            small = np.abs(angle_deg) < self.small_angle_deg
+            keep &= ~small | (rng.random(len(angle_deg)) < self.small_angle_keep)
+        return keep
+
+
+@dataclass(frozen=True)
+class LabelNormalizer:
+    """Trim at ``mean +- trim_sigma * std`` of the training labels and map that range linearly onto [-1, 1]."""
+
+    mean_deg: float
+    std_deg: float
+    trim_sigma: float
+
+    @classmethod
+    def fit(cls, train_deg: np.ndarray, trim_sigma: float) -> "LabelNormalizer":
+        if len(train_deg) == 0:
+            raise ValueError("no training samples to fit the label normalisation on")
+        if trim_sigma <= 0:
+            raise ValueError(f"trim_sigma must be > 0, got {trim_sigma}")
+        std = float(np.std(train_deg))
+        return cls(float(np.mean(train_deg)), std if std > 0 else 1.0, float(trim_sigma))
+
+    @property
+    def half_range_deg(self) -> float:
+        return self.trim_sigma * self.std_deg
+
+    def normalize(self, deg: np.ndarray) -> np.ndarray:
+        return np.clip((np.asarray(deg, np.float64) - self.mean_deg) / self.half_range_deg, -1.0, 1.0).astype(np.float32)
+
+    def denormalize(self, norm: np.ndarray) -> np.ndarray:
+        return (np.asarray(norm, np.float64) * self.half_range_deg + self.mean_deg).astype(np.float32)
+
+    def as_dict(self) -> dict:
+        return {
+            "mean_deg": self.mean_deg,
+            "std_deg": self.std_deg,
+            "trim_sigma": self.trim_sigma,
+            "low_deg": self.mean_deg - self.half_range_deg,
+            "high_deg": self.mean_deg + self.half_range_deg,
+        }

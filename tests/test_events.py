@@ -1,0 +1,96 @@
+"""Event histograms: window edges, polarity channels, saturation, and equality with tonic's ToFrame."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from evsteer.data.ddd17 import EVENT_DTYPE
+from evsteer.data.events import event_histograms, linear_index
+
+
+def events_of(rows) -> np.ndarray:
+    """Structured events from (t, x, y, p) tuples."""
+    ev = np.empty(len(rows), EVENT_DTYPE)
+    for i, (t, x, y, p) in enumerate(rows):
+        ev[i] = (t, x, y, p)
+    return ev
+
+
+def test_shape_dtype_and_polarity_channels():
+    ev = events_of([(10, 3, 4, 1), (20, 3, 4, 0), (30, 3, 4, 0)])
+    h = event_histograms(ev, [0, 100])
+    assert h.shape == (1, 2, 260, 346) and h.dtype == np.uint16
+    assert h[0, 0, 4, 3] == 1 and h[0, 1, 4, 3] == 2
+    assert h.sum() == 3
+
+
+def test_event_on_an_edge_belongs_to_the_later_window():
+    ev = events_of([(99, 0, 0, 1), (100, 1, 0, 1), (199, 2, 0, 1), (200, 3, 0, 1)])
+    h = event_histograms(ev, [0, 100, 200])
+    assert h[0, 0, 0, :4].tolist() == [1, 0, 0, 0]
+    assert h[1, 0, 0, :4].tolist() == [0, 1, 1, 0]  # t = 200 is the end of the last window: excluded
+
+
+def test_empty_windows_and_events_outside_the_edges():
+    ev = events_of([(5, 0, 0, 1), (250, 1, 1, 0), (900, 2, 2, 1)])
+    h = event_histograms(ev, [100, 200, 300, 400])
+    assert h[0].sum() == 0 and h[2].sum() == 0
+    assert h[1, 1, 1, 1] == 1 and h.sum() == 1
+
+
+def test_last_partial_window_and_uneven_edges():
+    ev = events_of([(t, t % 346, 0, 1) for t in range(0, 130)])
+    h = event_histograms(ev, [0, 50, 100, 130])
+    assert [int(w.sum()) for w in h] == [50, 50, 30]
+
+
+def test_no_windows_and_no_events():
+    assert event_histograms(np.zeros(0, EVENT_DTYPE), [0, 10, 20]).sum() == 0
+    assert event_histograms(events_of([(1, 0, 0, 1)]), [0]).shape == (0, 2, 260, 346)
+
+
+def test_large_coordinates_do_not_wrap():
+    """y * 346 overflows uint16 for y >= 190: the index must be built in intp."""
+    ev = events_of([(0, 345, 259, 0), (1, 345, 259, 1), (2, 200, 200, 1)])
+    h = event_histograms(ev, [0, 10])
+    assert h[0, 1, 259, 345] == 1 and h[0, 0, 259, 345] == 1 and h[0, 0, 200, 200] == 1
+    assert linear_index(ev, 260, 346).dtype == np.intp
+
+
+def test_counts_saturate_at_uint16_max():
+    n = 70_000
+    ev = np.zeros(n, EVENT_DTYPE)
+    ev["t"] = np.arange(n)
+    ev["p"] = 1
+    h = event_histograms(ev, [0, n])
+    assert h[0, 0, 0, 0] == 65535
+
+
+def test_bad_input_is_rejected():
+    with pytest.raises(ValueError, match="non-decreasing"):
+        event_histograms(events_of([(1, 0, 0, 1)]), [10, 0])
+    with pytest.raises(ValueError, match="polarity"):
+        event_histograms(events_of([(1, 0, 0, 3)]), [0, 10])
+
+
+def test_custom_sensor_size():
+    ev = events_of([(1, 9, 4, 1), (2, 0, 0, 0)])
+    h = event_histograms(ev, [0, 10], height=5, width=10)
+    assert h.shape == (1, 2, 5, 10) and h[0, 0, 4, 9] == 1 and h[0, 1, 0, 0] == 1
+
+
+@pytest.mark.parametrize("window_us", [1_000, 10_000, 33_333])
+def test_equals_tonic_to_frame(make_events, window_us):
+    """tonic's ToFrame with explicit start and end times is an independent oracle (channel = p, so OFF first)."""
+    tonic = pytest.importorskip("tonic")
+    t0 = 1_000_000
+    n_windows = 12
+    ev = make_events(50_000, t0 - window_us, (n_windows + 2) * window_us / 1e6, seed=window_us)  # some outside
+    t1 = t0 + n_windows * window_us
+    to_frame = tonic.transforms.ToFrame(sensor_size=(346, 260, 2), time_window=window_us, start_time=t0, end_time=t1)
+    oracle = to_frame(ev.copy())
+    ours = event_histograms(ev, t0 + np.arange(n_windows + 1) * window_us)
+    assert oracle.shape[0] == n_windows
+    np.testing.assert_array_equal(ours, oracle[:, ::-1].astype(np.uint16))
+    assert ours.sum() > 0

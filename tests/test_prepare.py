@@ -1,0 +1,134 @@
+"""End-to-end preparation on small recordings: samples, labels, split, inputs, context and the Hydra config."""
+
+from __future__ import annotations
+
+import pickle
+
+import h5py
+import numpy as np
+import pytest
+from prepare_helpers import FRAME_PERIOD_US, HOST_ZERO, compose_cfg, steering_at, write_dataset
+
+from evsteer.data.prepare import prepare
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    root = tmp_path_factory.mktemp("drives")
+    return write_dataset(root, n=2, slow_from_s=4.5), root / "cache"
+
+
+@pytest.fixture(scope="module")
+def events_data(dataset):
+    manifest, cache = dataset
+    return prepare(compose_cfg(manifest, cache))
+
+
+def test_splits_shapes_and_labels(events_data):
+    data = events_data
+    assert data.input_shape == (2, 130, 173)
+    for name in ("train", "val", "test"):
+        s = data.split(name)
+        assert len(s) > 0
+        for a in (s.labels_deg, s.labels_norm, s.speed_kmh, s.t_us, s.recording, s.sequence, s.window):
+            assert a.shape == (len(s),)
+        assert s.labels_deg.dtype == np.float32 and s.labels_norm.dtype == np.float32 and s.t_us.dtype == np.int64
+        np.testing.assert_allclose(s.labels_deg, steering_at(s.t_us + 333_333), atol=1e-3)  # 1/3 s ahead
+        assert np.all(np.abs(s.labels_norm) <= 1)
+    assert np.all(np.diff(data.split("test").t_us[data.split("test").recording == 0]) > 0)
+
+
+def test_alternating_split_validation_and_filters(events_data):
+    data = events_data
+    train, val, test = (data.split(n) for n in ("train", "val", "test"))
+    phase = lambda s: ((s.t_us - 50_000 - HOST_ZERO) // 1000) % 6000  # ms into each 6 s cycle (about)
+    assert np.all(phase(train) < 4100) and np.all(phase(test) >= 3900)
+    assert np.all(train.sequence % 2 == 0) and np.all(val.sequence % 2 == 0) and np.all(test.sequence % 2 == 1)
+    assert not set(val.sequence) & set(train.sequence)  # validation = whole training sequences
+    assert np.all(train.speed_kmh >= 20)
+    assert np.any(test.speed_kmh < 20)  # test keeps the slow part
+    info = data.info
+    assert info["protocol"]["train_filter"]["min_speed_kmh"] == 20 and info["spec"]["window_us"] == 50_000
+
+
+def test_normalisation_round_trip(events_data):
+    data = events_data
+    s = data.split("test")
+    stats = data.label_stats
+    inside = (s.labels_deg > stats["low_deg"]) & (s.labels_deg < stats["high_deg"])
+    np.testing.assert_allclose(data.denormalize(s.labels_norm[inside]), s.labels_deg[inside], atol=1e-3)
+    train = data.split("train").labels_deg
+    assert stats["mean_deg"] == pytest.approx(train.mean(), abs=1e-3)
+
+
+def test_event_inputs_are_clipped_counts(events_data, dataset):
+    data = events_data
+    train = data.split("train")
+    x = train.inputs(np.arange(5))
+    assert x.shape == (5, 2, 130, 173) and x.dtype == np.float32 and 0 <= x.min() and x.max() <= 1
+    with h5py.File(data.info["cache_files"][0], "r") as f:
+        counts = f["counts"][:]
+    mine = train.recording == 0
+    raw = counts[train.window[mine]].astype(np.float64)
+    clip = np.array(data.info["event_clip"])
+    np.testing.assert_allclose(train.inputs(np.flatnonzero(mine)[:3]), np.minimum(raw[:3], clip[None, :, None, None]) / clip[None, :, None, None])
+    all_train = np.concatenate([counts[train.window[mine]]] + [h5py.File(p, "r")["counts"][:][train.window[train.recording == r]]
+                                                           for r, p in enumerate(data.info["cache_files"]) if r > 0])
+    for p in range(2):
+        values = all_train[:, p][all_train[:, p] > 0]
+        assert clip[p] == pytest.approx(max(1.0, np.percentile(values, 99.98)))
+    assert raw.sum() > 0
+
+
+def test_context_windows(events_data):
+    s = events_data.split("test")
+    ctx = s.context([0, 3], 4)
+    assert ctx.shape == (2, 4, 2, 130, 173)
+    np.testing.assert_array_equal(ctx[:, -1], s.inputs([0, 3]))
+    train = events_data.split("train")
+    first = int(np.argmin(train.window))
+    assert train.window[first] < 3  # training starts at the recording start: earlier windows are repeated
+    ctx = train.context([first], 5)
+    np.testing.assert_array_equal(ctx[0, 0], ctx[0, 4 - train.window[first]])
+
+
+def test_sample_set_pickles_for_worker_processes(events_data):
+    s = events_data.split("val")
+    expected = s.inputs(np.arange(3))
+    clone = pickle.loads(pickle.dumps(s))
+    np.testing.assert_array_equal(clone.inputs(np.arange(3)), expected)
+
+
+def test_grayscale_and_diff(dataset):
+    manifest, cache = dataset
+    gray = prepare(compose_cfg(manifest, cache, "modality=grayscale"))
+    s = gray.split("test")
+    x = s.inputs(np.arange(len(s)))
+    assert gray.input_shape == (1, 130, 173) and x.shape == (len(s), 1, 130, 173)
+    # frame k (value 300 (k + 1)) ends at device 1 s + (k + 1) 50 ms; host time is that plus about 1 ms latency
+    latest = (s.t_us - HOST_ZERO - 2_000) // FRAME_PERIOD_US
+    np.testing.assert_allclose(x[:, 0, 0, 0], 300 * latest / 65535, atol=1e-6)
+    assert np.all(x.std(axis=(1, 2, 3)) < 1e-6)
+    diff = prepare(compose_cfg(manifest, cache, "modality=diff"))
+    d = diff.split("test").inputs(np.arange(4))
+    np.testing.assert_allclose(d, 0.5 + 0.5 * 300 / 65535, atol=1e-6)  # two distinct frames 300 apart
+    assert len(set(gray.info["cache_files"])) == 2 and gray.info["cache_files"] == diff.info["cache_files"]
+    log = prepare(compose_cfg(manifest, cache, "modality=diff", "preparation.diff_scaling=log"))
+    assert log.split("test").inputs([0]).max() > 0.5
+
+
+def test_released_variant_composes_and_prepares(dataset):
+    manifest, cache = dataset
+    data = prepare(compose_cfg(manifest, cache, "preparation=released", "preparation.split.train_s=4",
+                               "preparation.split.test_s=2"))
+    assert data.input_shape == (2, 200, 200)
+    s = data.split("test")
+    assert np.all(s.speed_kmh >= 15) and np.all(data.split("train").speed_kmh >= 23)
+    np.testing.assert_allclose(s.labels_deg, steering_at(s.t_us + 6 * 50_000), atol=1e-3)
+
+
+def test_subset_selects_recordings(dataset):
+    manifest, cache = dataset
+    data = prepare(compose_cfg(manifest, cache, "subset=night"))
+    assert data.info["subsets"] == ["night"] and len(data.info["cache_files"]) == 1
+    assert set(data.split("train").recording) == {0}
