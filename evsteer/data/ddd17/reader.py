@@ -219,6 +219,7 @@ class Recording:
         self._n_rows = int(real[-1]) + 1
         self._tail_rows = len(stamps) - self._n_rows
         self._row_host = stamps[: self._n_rows]
+        self._dvs_data = self._file["dvs/data"]
         self._search_host = np.maximum.accumulate(np.where(self._row_host > 0, self._row_host, 0))
 
     def close(self) -> None:
@@ -233,7 +234,7 @@ class Recording:
     # ---------------------------------------------------------------- decoding
     def _read(self, start: int, stop: int, columns: slice | int) -> np.ndarray:
         try:
-            return self._file["dvs/data"][start:stop, columns]
+            return self._dvs_data[start:stop, columns]
         except OSError as exc:
             raise self._error(f"rows {start}..{stop} of 'dvs/data' cannot be read ({exc})") from None
 
@@ -464,7 +465,7 @@ class Recording:
             for a, b, header_cells in ranges:
                 group = self._decode(a, b, header_cells)
                 t, x, y, p = clock.to_host(group.device_t), group.x, group.y, group.p
-                if windowed:
+                if windowed and len(t) and not (t[0] >= lo and t[-1] < hi):  # sorted: only edge groups need a mask
                     keep = (t >= lo) & (t < hi)
                     t, x, y, p = t[keep], x[keep], y[keep], p[keep]
                 part = out[n : n + len(t)]
