@@ -1,0 +1,79 @@
+"""Real-time factor of the synthetic recording generator, per lighting condition, on one core.
+
+Prints recording seconds per wall second (target >= 1.0: faster than real time, at full 346 x 260 resolution with
+events and frames), the events per second produced, and where the time goes (render, DVS, APS, file writing,
+the rest: road, drive, signals, sorting). Run: ``python benchmarks/bench_synth.py [--seconds 6] [--scene urban]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from evsteer.data.ddd17 import Recording
+from evsteer.data.synthetic import aps, dvs, recording, render
+from evsteer.data.synthetic.config import condition_names
+
+STAGES = {
+    "render": (render.Renderer, "render"),
+    "dvs": (dvs.DvsSensor, "step"),
+    "aps": (aps.ApsSensor, "read"),
+}
+
+
+def timed(spent: dict, stage: str, fn):
+    def wrapper(*args, **kwargs):
+        start = time.perf_counter()
+        try:
+            return fn(*args, **kwargs)
+        finally:
+            spent[stage] += time.perf_counter() - start
+
+    return wrapper
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=6.0, help="recording length per condition")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--conditions", nargs="*", default=condition_names())
+    parser.add_argument("--scene", choices=["urban", "rural", "highway"], help="one scene type (default: the seed's pick)")
+    args = parser.parse_args()
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    spent = defaultdict(float)
+    for stage, (cls, name) in STAGES.items():
+        setattr(cls, name, timed(spent, stage, getattr(cls, name)))
+    recording.write_recording = timed(spent, "write", recording.write_recording)
+
+    print(f"{'condition':10s} {'rec s':>6s} {'wall s':>7s} {'RTF':>6s} {'Mev/s':>6s} {'km/h':>5s}  "
+          "time share: render / dvs / aps / write / rest")
+    ratios = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for condition in args.conditions:
+            spent.clear()
+            path = Path(tmp) / f"{condition}.hdf5"
+            start = time.perf_counter()
+            recording.generate_recording(path, condition, args.seconds, args.seed,
+                                         scenes=[args.scene] if args.scene else None)
+            wall = time.perf_counter() - start
+            with Recording(path) as rec:
+                n_events = len(rec.events())
+                speed = rec.signal("vehicle_speed")[1].mean()
+            rest = wall - sum(spent.values())
+            shares = " / ".join(f"{100 * spent[s] / wall:4.1f}%" for s in ("render", "dvs", "aps", "write"))
+            ratio = args.seconds / wall
+            ratios.append(ratio)
+            print(f"{condition:10s} {args.seconds:6.1f} {wall:7.2f} {ratio:6.2f} {n_events / args.seconds / 1e6:6.3f} "
+                  f"{speed:5.0f}  {shares} / {100 * rest / wall:4.1f}%")
+    print(f"real-time factor (recording s / wall s, baseline = real time 1.0): min {min(ratios):.2f}, "
+          f"geometric mean {np.exp(np.mean(np.log(ratios))):.2f}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,18 @@
+# Low sun near the horizon ahead of the car: glare, a bright reflection on the road, long hard shadows.
+# The APS saturates in large regions while the DVS's log response still sees the texture and shadow edges.
+# Parameters as in day.yaml; only the lighting differs.
+defaults:
+  - day
+  - _self_
+name: day_sun
+light:
+  ambient: 0.5            # skylight only: the sun is low, the sky is clear
+  sky: 1.6
+  sun: 2.5                # direct sun on sunlit surfaces, 5x the skylight
+  sun_azimuth_deg: 12.0   # nearly straight ahead, a little to the left
+  sun_elevation_deg: 7.0  # low sun: long shadows, glare inside the field of view
+  glare: 30.0             # veiling glare peak: saturates the sky around the sun
+  glare_width_deg: 22.0
+  specular: 25.0          # the road glitters toward the sun
+  shadow: 0.85            # hard shadows: 85% of the direct sun blocked
+  visibility: 450.0
