@@ -1,4 +1,4 @@
-"""Where the project lives, and the ``${project_root:}`` resolver that configs use for default paths."""
+"""Where the project lives, and the resolvers configs use: ``${project_root:}`` and ``${basename:path}``."""
 
 from __future__ import annotations
 
@@ -14,3 +14,5 @@ RESULTS_DIR = PROJECT_ROOT / "results"
 
 if not OmegaConf.has_resolver("project_root"):
     OmegaConf.register_new_resolver("project_root", lambda: str(PROJECT_ROOT))
+if not OmegaConf.has_resolver("basename"):
+    OmegaConf.register_new_resolver("basename", lambda path: os.path.basename(str(path).rstrip("/")))

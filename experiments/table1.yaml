@@ -19,6 +19,7 @@ hydra:
 
 table:
   name: table1
+  sweep_id: table1-${basename:${hydra:sweep.dir}}  # one id per multirun; evsteer-reproduce sets its own
   title: ResNet50 on the day_sun subset for different event integration times
   row: ${modality.window_ms}
   column: events

@@ -21,6 +21,7 @@ hydra:
 
 table:
   name: table2
+  sweep_id: table2-${basename:${hydra:sweep.dir}}  # one id per multirun; evsteer-reproduce sets its own
   title: Results for the day subset
   row: ${model.name}
   column: ${modality.name}

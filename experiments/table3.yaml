@@ -21,6 +21,7 @@ hydra:
 
 table:
   name: table3
+  sweep_id: table3-${basename:${hydra:sweep.dir}}  # one id per multirun; evsteer-reproduce sets its own
   title: Results for the day_sun subset
   row: ${model.name}
   column: ${modality.name}

@@ -21,6 +21,7 @@ hydra:
 
 table:
   name: table4
+  sweep_id: table4-${basename:${hydra:sweep.dir}}  # one id per multirun; evsteer-reproduce sets its own
   title: Results for the evening subset
   row: ${model.name}
   column: ${modality.name}

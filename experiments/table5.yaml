@@ -21,6 +21,7 @@ hydra:
 
 table:
   name: table5
+  sweep_id: table5-${basename:${hydra:sweep.dir}}  # one id per multirun; evsteer-reproduce sets its own
   title: Results for the night subset
   row: ${model.name}
   column: ${modality.name}

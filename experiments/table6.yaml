@@ -18,6 +18,7 @@ hydra:
 
 table:
   name: table6
+  sweep_id: table6-${basename:${hydra:sweep.dir}}  # one id per multirun; evsteer-reproduce sets its own
   title: The whole dataset, grayscale baselines against event-based ResNets
   row: ${arm.name}
   column: all

@@ -3,3 +3,4 @@ root_dir: ${project_root:}
 data_dir: ${paths.root_dir}/data
 cache_dir: ${paths.data_dir}/cache
 output_dir: ${hydra:runtime.output_dir}
+results_dir: ${paths.root_dir}/results   # tables and figures written by evsteer-reproduce / evsteer-table

@@ -16,11 +16,13 @@ import os
 import shlex
 import subprocess
 import sys
+from pathlib import Path
 
 from hydra import compose, initialize_config_dir
+from hydra.core.override_parser.overrides_parser import OverridesParser
 
 from evsteer.cli.table import build_table
-from evsteer.paths import CONF_DIR, PROJECT_ROOT, RESULTS_DIR
+from evsteer.paths import CONF_DIR
 from evsteer.tables.spec import TABLES
 
 
@@ -37,24 +39,28 @@ def seed_override(value: str) -> str:
     return "seed=" + ",".join(s.strip() for s in seeds)
 
 
-def tracking_uri(table: str, overrides: list[str]) -> str:
-    """The store the sweep's runs go to, as the composed train config says."""
+def store_and_results(table: str, overrides: list[str]) -> tuple[str, Path, Path]:
+    """Tracking URI, results folder and project root of the sweep, as the train config composed with the
+    non-sweep overrides says."""
+    parsed = OverridesParser.create().parse_overrides(overrides)
+    plain = [o.input_line for o in parsed if not o.is_sweep_override() and not o.key_or_group.startswith("hydra")]
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-        cfg = compose("train", overrides=[f"table={table}", *(o for o in overrides if not o.startswith("hydra"))])
-    return cfg.logger.tracking_uri
+        cfg = compose("train", overrides=[f"table={table}", *plain])
+    return cfg.logger.tracking_uri, Path(cfg.paths.results_dir), Path(cfg.paths.root_dir)
 
 
 def reproduce(table: str, overrides: list[str], command: str) -> int:
+    uri, results_dir, root = store_and_results(table, overrides)
     sweep_id = f"{table}-{dt.datetime.now(dt.timezone.utc):%Y%m%dT%H%M%S%f}"
-    args = [f"table={table}", f"table.sweep_id={sweep_id}",
-            f"hydra.sweep.dir={PROJECT_ROOT}/multirun/{table}/{sweep_id}", *overrides]
+    args = [f"table={table}", f"table.sweep_id={sweep_id}", f"hydra.sweep.dir={root}/multirun/{table}/{sweep_id}",
+            *overrides]
     print(f"evsteer-reproduce: sweep {sweep_id}: evsteer-train {shlex.join(args)}", flush=True)
     env = {**os.environ, "EVSTEER_COMMAND": command}
     code = subprocess.call([sys.executable, "-m", "evsteer.training.train", *args], env=env)
     if code != 0:
         print(f"evsteer-reproduce: the sweep of {table} failed (exit {code}); finished cells are kept, re-run the "
               f"same command to resume", file=sys.stderr)
-    build_table(table, tracking_uri(table, overrides), RESULTS_DIR, sweep_id, command)
+    build_table(table, uri, results_dir, sweep_id, command)
     return code
 
 

@@ -1,0 +1,7 @@
+# PilotNet (Bojarski et al. 2016), Table 6 baseline on grayscale; needs inputs of at least 61 x 61 pixels.
+name: pilotnet
+imagenet: false             # random init only
+min_input_px: 61            # its unpadded convolutions need at least 61 x 61 pixels
+sequence_length: null
+net:
+  _target_: evsteer.models.PilotNet

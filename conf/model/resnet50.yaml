@@ -1,0 +1,9 @@
+# ResNet50 conv layers -> global average pooling -> FC 1024 -> ReLU -> FC 1 (paper, Section 3.2.2).
+name: resnet50
+imagenet: true              # accepts init=imagenet
+min_input_px: null          # any input size
+sequence_length: null       # one window per sample
+net:
+  _target_: evsteer.models.SteeringResNet
+  arch: resnet50
+  hidden: 1024

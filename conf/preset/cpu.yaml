@@ -1,0 +1,19 @@
+# @package _global_
+# A meaningful run on a 2-core CPU in about 3-4 minutes for ResNet50 (~1.5 for ResNet18, less for the baselines),
+# so that a paper table (5-6 runs) finishes in <= 30 min: the full frame down-sampled to 64 x 86, 5 epochs of at
+# most 20 steps (3200 training samples), validation on at most 5 batches, the whole test split, and a higher
+# learning rate than the released code's to make up for the few steps.
+preset: cpu
+preparation:
+  crop: {top: 2, left: 1, height: 256, width: 344}  # so that 64 x 86 is an exact 4 x 4 block sum of the sensor
+  output_size: [64, 86]
+optimizer:
+  lr: 1.0e-3
+trainer:
+  max_epochs: 5
+  limit_train_batches: 20
+  limit_val_batches: 5
+  log_every_n_steps: 5
+callbacks:
+  early_stopping:
+    patience: 3

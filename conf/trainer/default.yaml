@@ -1,0 +1,13 @@
+# Lightning Trainer; seeded runs on the CPU are deterministic.
+_target_: pytorch_lightning.Trainer
+accelerator: cpu
+devices: 1
+max_epochs: 100
+limit_train_batches: 2000   # the released code: epochs of at most 2000 steps
+limit_val_batches: 1.0
+limit_test_batches: 1.0
+deterministic: true
+log_every_n_steps: 50
+num_sanity_val_steps: 0
+enable_progress_bar: true
+enable_model_summary: false

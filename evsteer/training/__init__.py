@@ -1,0 +1,1 @@
+"""Training: the LightningModule, the LightningDataModule, MLflow tracking and the ``evsteer-train`` app."""

@@ -1,0 +1,125 @@
+"""The steering regressor as a LightningModule: loss on normalised labels, metrics in degrees."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+import pytorch_lightning as pl
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from evsteer.metrics import explained_variance, rmse
+
+
+class InverseTimeDecay:
+    """Keras' ``decay`` argument as an ``LambdaLR`` factor: lr = lr_0 / (1 + decay * step) (the released code)."""
+
+    def __init__(self, decay: float) -> None:
+        self.decay = decay
+
+    def __call__(self, step: int) -> float:
+        return 1.0 / (1.0 + self.decay * step)
+
+
+class MSELoss(nn.Module):
+    """Mean squared error of the batch (the paper's loss)."""
+
+    def forward(self, pred: torch.Tensor, target: torch.Tensor, epoch: int) -> torch.Tensor:
+        return F.mse_loss(pred, target)
+
+
+class HardMiningMSELoss(nn.Module):
+    """The released code's loss: mean of the ``k`` largest squared errors of the batch, with ``k`` = ``k_max``
+    until ``start_epoch`` and then decaying towards ``k_min``: round(k_max - (k_max - k_min)(1 - exp(-(e - start) /
+    tau))), never above ``k_max`` (the batch size by default)."""
+
+    def __init__(self, k_max: int = 32, k_min: int = 10, start_epoch: int = 30, tau: float = 30.0) -> None:
+        super().__init__()
+        self.k_max, self.k_min, self.start_epoch, self.tau = k_max, k_min, start_epoch, tau
+
+    def k(self, epoch: int) -> int:
+        if epoch < self.start_epoch:
+            return self.k_max
+        decay = 1.0 - math.exp(-(epoch - self.start_epoch) / self.tau)
+        return min(self.k_max, round(self.k_max - (self.k_max - self.k_min) * decay))
+
+    def forward(self, pred: torch.Tensor, target: torch.Tensor, epoch: int) -> torch.Tensor:
+        squared = (pred - target).pow(2)
+        return squared.topk(min(self.k(epoch), squared.numel())).values.mean()
+
+
+class SteeringRegressor(pl.LightningModule):
+    """Trains ``net`` on normalised labels; validation and test report ``rmse_deg`` and ``eva`` on the
+    de-normalised predictions against the labels in degrees, and keep the test predictions (``test_predictions``).
+
+    ``optimizer`` and ``scheduler`` are factories (Hydra ``_partial_``) taking the parameters / the optimiser;
+    ``denormalize`` maps normalised labels back to degrees (``PreparedData.denormalize``).
+    """
+
+    def __init__(
+        self,
+        net: nn.Module,
+        loss: nn.Module,
+        optimizer: Callable[..., torch.optim.Optimizer],
+        denormalize: Callable[[np.ndarray], np.ndarray],
+        scheduler: Callable[[torch.optim.Optimizer], torch.optim.lr_scheduler.LRScheduler] | None = None,
+        scheduler_interval: str = "step",
+    ) -> None:
+        super().__init__()
+        self.net, self.loss = net, loss
+        self.optimizer_factory, self.scheduler_factory = optimizer, scheduler
+        self.scheduler_interval = scheduler_interval
+        self.denormalize = denormalize
+        self._outputs: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = []
+        self.test_predictions: dict[str, np.ndarray] = {}
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x)
+
+    def training_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> torch.Tensor:
+        loss = self.loss(self(batch["x"]), batch["y"], self.current_epoch)
+        self.log("train/loss", loss, on_step=False, on_epoch=True, batch_size=len(batch["y"]))
+        return loss
+
+    def _eval_step(self, batch: dict[str, torch.Tensor], stage: str) -> None:
+        pred = self(batch["x"])
+        self.log(f"{stage}/loss", F.mse_loss(pred, batch["y"]), on_epoch=True, batch_size=len(batch["y"]))
+        self._outputs.append((batch["index"].cpu(), pred.detach().float().cpu(), batch["y_deg"].cpu()))
+
+    def _eval_epoch_end(self, stage: str) -> dict[str, np.ndarray]:
+        index, pred, truth = (torch.cat(t).numpy() for t in zip(*self._outputs))
+        self._outputs.clear()
+        pred_deg = np.asarray(self.denormalize(pred), dtype=np.float64)
+        self.log(f"{stage}/rmse_deg", rmse(truth, pred_deg))
+        self.log(f"{stage}/eva", explained_variance(truth, pred_deg))
+        return {"index": index, "truth_deg": truth, "prediction_deg": pred_deg}
+
+    def on_validation_epoch_start(self) -> None:
+        self._outputs.clear()
+
+    def validation_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:
+        self._eval_step(batch, "val")
+
+    def on_validation_epoch_end(self) -> None:
+        if not self.trainer.sanity_checking:
+            self._eval_epoch_end("val")
+        self._outputs.clear()
+
+    def on_test_epoch_start(self) -> None:
+        self._outputs.clear()
+
+    def test_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:
+        self._eval_step(batch, "test")
+
+    def on_test_epoch_end(self) -> None:
+        self.test_predictions = self._eval_epoch_end("test")
+
+    def configure_optimizers(self):
+        optimizer = self.optimizer_factory(self.parameters())
+        if self.scheduler_factory is None:
+            return optimizer
+        scheduler = self.scheduler_factory(optimizer)
+        return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": self.scheduler_interval}}

@@ -1,0 +1,185 @@
+"""MLflow tracking: the store and experiment, run name and tags, the config hash, and what a run logs.
+
+The store is ``logger.tracking_uri`` (``sqlite:///<project root>/mlflow.db`` by default, or a server URI); each
+dataset has its own experiment whose artifact location is pinned when it is created (``logger.artifact_location``).
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+import os
+import shlex
+import subprocess
+import sys
+from collections.abc import Iterator, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from hydra.experimental.callback import Callback
+from mlflow.exceptions import MlflowException
+from mlflow.tracking import MlflowClient
+from omegaconf import DictConfig, OmegaConf
+
+# Keys that say where things go or how fast they run, not what is computed: left out of ``config_hash``.
+BOOKKEEPING_KEYS = (
+    "hydra", "paths", "logger", "ckpt_path", "table.sweep_id", "data.num_workers", "data.eval_batch_size",
+    "trainer.enable_progress_bar", "trainer.log_every_n_steps", "callbacks.model_checkpoint.dirpath",
+    "preparation.cache_dir", "preparation.n_jobs", "preparation.read_span_s", "preparation.chunk_windows",
+    "preparation.compression", "preparation.compression_level",
+)
+
+
+def ensure_experiment(tracking_uri: str, name: str, artifact_location: str | None) -> str:
+    """Id of experiment ``name``, created (with the store's schema) on first use with a pinned artifact location."""
+    client = MlflowClient(tracking_uri=tracking_uri)
+    experiment = client.get_experiment_by_name(name)
+    if experiment is not None:
+        return experiment.experiment_id
+    try:
+        return client.create_experiment(name, artifact_location=artifact_location)
+    except MlflowException:  # created meanwhile by a parallel job
+        experiment = client.get_experiment_by_name(name)
+        if experiment is None:
+            raise
+        return experiment.experiment_id
+
+
+class CreateExperiment(Callback):
+    """Hydra callback: create the store and the experiment once in the launching process of a multirun, so that
+    parallel jobs never race on a fresh SQLite schema."""
+
+    def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
+        ensure_experiment(config.logger.tracking_uri, config.logger.experiment_name, config.logger.artifact_location)
+
+
+def config_hash(cfg: DictConfig, exclude: Sequence[str] = BOOKKEEPING_KEYS) -> str:
+    """Hash of the resolved config without its bookkeeping keys: equal for runs that compute the same thing (the
+    seed included), so that a sweep can skip cells that already have a finished run. Values built from ``paths``
+    enter by name (``<data_dir>/...``), so the hash does not depend on where the project lives."""
+    cfg = OmegaConf.create(OmegaConf.to_container(cfg, resolve=False))
+    for key in cfg.get("paths", {}):
+        cfg.paths[key] = f"<{key}>"
+    container = OmegaConf.to_container(cfg, resolve=True)
+    for dotted in exclude:
+        *parents, leaf = dotted.split(".")
+        node = container
+        for key in parents:
+            node = node.get(key) if isinstance(node, dict) else None
+        if isinstance(node, dict):
+            node.pop(leaf, None)
+    return hashlib.sha256(json.dumps(container, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def code_version() -> str:
+    """The commit the code runs from (``-dirty`` when tracked files differ from it), or ``unknown``."""
+    root = Path(__file__).resolve().parents[2]
+    try:
+        commit = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], cwd=root, capture_output=True, text=True,
+                                check=True, timeout=10).stdout.strip()
+        dirty = subprocess.run(["git", "diff", "--quiet", "HEAD", "--"], cwd=root, timeout=10).returncode != 0
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return commit + ("-dirty" if dirty else "")
+
+
+def launch_command() -> str:
+    """The command that launched this run: the table command when evsteer-reproduce started it."""
+    return os.environ.get("EVSTEER_COMMAND") or "evsteer-train " + shlex.join(sys.argv[1:])
+
+
+def run_tags(cfg: DictConfig) -> dict[str, str]:
+    """The tags that tables select runs by; ``table``, ``row``, ``column``, ``sweep_id`` come from ``cfg.table``."""
+    tags = {
+        "dataset": cfg.dataset.name,
+        "dataset_kind": cfg.dataset.kind,
+        "git_commit": code_version(),
+        "command": launch_command(),
+        "subset": cfg.subset.name,
+        "modality": cfg.modality.name,
+        "window_ms": f"{cfg.modality.window_ms:g}",
+        "model": cfg.model.name,
+        "init": cfg.init.name,
+        "preset": cfg.preset,
+        "seed": cfg.seed,
+        "config_hash": config_hash(cfg),
+    }
+    if cfg.dataset.kind == "synthetic":
+        tags["dataset_preset"] = cfg.dataset.preset
+    table = OmegaConf.select(cfg, "table")
+    if table is not None:
+        for key in ("name", "row", "column", "sweep_id"):
+            value = table.get(key)
+            if value is not None:
+                tags["table" if key == "name" else key] = value
+        if table.get("sweep_id"):
+            tags["sweeps"] = table.sweep_id
+    return {key: str(value) for key, value in tags.items()}
+
+
+def finished_run(client: MlflowClient, experiment_id: str, config_hash: str) -> Any | None:
+    """The latest finished run that computed this config (same ``config_hash``) and has test metrics, if any."""
+    runs = client.search_runs(
+        [experiment_id], filter_string=f"tags.config_hash = '{config_hash}' and attributes.status = 'FINISHED'",
+        order_by=["attributes.start_time DESC"],
+    )
+    return next((r for r in runs if "test/rmse_deg" in r.data.metrics and not r.data.tags.get("unavailable")), None)
+
+
+def adopt_run(client: MlflowClient, run: Any, sweep_id: str | None) -> None:
+    """Count a finished run in another sweep too (a resumed table sweep skips the cells it already has)."""
+    if not sweep_id:
+        return
+    sweeps = [s for s in run.data.tags.get("sweeps", run.data.tags.get("sweep_id", "")).split(",") if s]
+    if sweep_id not in sweeps:
+        client.set_tag(run.info.run_id, "sweeps", ",".join([*sweeps, sweep_id]))
+
+
+def record_unavailable(client: MlflowClient, experiment_id: str, tags: Mapping[str, str], reason: str) -> str:
+    """A finished run without metrics that says why this cell could not run (tables show the reason)."""
+    run = client.create_run(experiment_id, run_name=run_name(tags), tags={**tags, "unavailable": reason})
+    client.set_terminated(run.info.run_id, "FINISHED")
+    return run.info.run_id
+
+
+def run_name(tags: Mapping[str, str]) -> str:
+    """Readable run name from the composed choices, e.g. ``resnet50-random-events50ms-day_sun-cpu-seed0``."""
+    return (f"{tags['model']}-{tags['init']}-{tags['modality']}{tags['window_ms']}ms-{tags['subset']}-"
+            f"{tags['preset']}-seed{tags['seed']}")
+
+
+def flat_params(cfg: DictConfig) -> dict[str, Any]:
+    """The resolved config as MLflow params with dotted keys, as on the command line (``model.net.arch``)."""
+    def walk(node: Any, prefix: str) -> Iterator[tuple[str, Any]]:
+        if isinstance(node, dict) and node:
+            for key, value in node.items():
+                yield from walk(value, f"{prefix}{key}.")
+        else:
+            yield prefix[:-1], node
+
+    return dict(walk(OmegaConf.to_container(cfg, resolve=True), ""))
+
+
+def write_predictions(
+    path: Path, samples: Any, predictions: Mapping[str, Any], recordings: Sequence[str] | None = None
+) -> Path:
+    """The test predictions as CSV (time, truth, prediction, speed, and where each sample comes from) for the
+    figures; ``recordings`` names the recording indices of ``samples.recording``."""
+    index = predictions["index"]
+    recording = samples.recording[index]
+    if recordings is not None:
+        recording = [Path(recordings[int(r)]).name for r in recording]
+    columns = {
+        "recording": recording,
+        "t_us": samples.t_us[index],
+        "truth_deg": predictions["truth_deg"],
+        "prediction_deg": predictions["prediction_deg"],
+        "speed_kmh": samples.speed_kmh[index],
+        "sequence": samples.sequence[index],
+    }
+    with open(path, "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(columns)
+        writer.writerows(zip(*columns.values()))
+    return path

@@ -1,0 +1,162 @@
+"""``evsteer-train``: prepare the samples, train and test one model, track everything in MLflow.
+
+    evsteer-train                                     # synthetic data, day_sun, events @ 50 ms, ResNet50, cpu preset
+    evsteer-train model=resnet18 modality=diff subset=night preset=smoke
+    evsteer-train modality.window_ms=10 seed=3 logger.log_model=true
+    evsteer-train ckpt_path=/path/to/last.ckpt        # resume
+    evsteer-train --cfg job                           # show the resolved config
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import warnings
+from pathlib import Path
+from typing import Any
+
+import hydra
+import pytorch_lightning as pl
+from hydra.utils import instantiate
+from mlflow.tracking import MlflowClient
+from omegaconf import DictConfig, OmegaConf
+from pytorch_lightning.loggers import MLFlowLogger
+
+from evsteer.data.prepare import prepare
+from evsteer.models.resnet import ImageNetWeightsError, load_imagenet_state_dict
+from evsteer.paths import CONF_DIR
+from evsteer.training import tracking
+from evsteer.training.datamodule import SteeringDataModule
+from evsteer.training.module import SteeringRegressor
+
+
+log = logging.getLogger(__name__)
+
+
+class ConfigError(ValueError):
+    """A combination of config choices that cannot run; raised before any work starts."""
+
+
+def check_config(cfg: DictConfig) -> None:
+    """Refuse incompatible choices up front, with the way out in the message."""
+    if cfg.init.pretrained and not cfg.model.imagenet:
+        raise ConfigError(
+            f"init=imagenet needs an ImageNet-pretrained architecture (model=resnet18 or model=resnet50); "
+            f"model={cfg.model.name} has none: use init=random"
+        )
+    min_px = cfg.model.min_input_px
+    size = list(cfg.preparation.output_size)
+    if min_px is not None and min(size) < min_px:
+        raise ConfigError(
+            f"model={cfg.model.name} needs inputs of at least {min_px} x {min_px} pixels, but "
+            f"preparation.output_size is {size}: choose a larger preparation.output_size or another model"
+        )
+    length = cfg.model.sequence_length
+    if length is not None and length < 1:
+        raise ConfigError(f"model.sequence_length must be a positive number of windows, got {length}")
+    if cfg.ckpt_path is not None and not Path(cfg.ckpt_path).is_file():
+        raise ConfigError(f"ckpt_path={cfg.ckpt_path}: no checkpoint file there")
+
+
+def build_module(cfg: DictConfig, data: Any, imagenet_state: dict | None) -> SteeringRegressor:
+    """The network for the prepared input shape, wrapped with the configured loss, optimiser and schedule."""
+    net_kwargs = {"imagenet_state": imagenet_state} if imagenet_state is not None else {}
+    net = instantiate(cfg.model.net, _partial_=True)(input_shape=tuple(data.input_shape), **net_kwargs)
+    return SteeringRegressor(
+        net, loss=instantiate(cfg.loss), optimizer=instantiate(cfg.optimizer), denormalize=data.denormalize,
+        scheduler=instantiate(cfg.scheduler), scheduler_interval=cfg.scheduler_interval,
+    )
+
+
+def log_inputs(logger: MLFlowLogger, cfg: DictConfig, data: Any, output_dir: Path) -> None:
+    """Params (the flattened resolved config and the split sizes), the resolved config file and the record of
+    how the samples were prepared."""
+    sizes = {f"prepared.n_{split}": len(data.split(split)) for split in ("train", "val", "test")}
+    logger.log_hyperparams({**tracking.flat_params(cfg), **sizes})
+    resolved = output_dir / "config.yaml"
+    OmegaConf.save(cfg, resolved, resolve=True)
+    prepared = output_dir / "prepared_data.json"
+    prepared.write_text(json.dumps(data.info, indent=2, default=str))
+    for path in (resolved, prepared):
+        logger.experiment.log_artifact(logger.run_id, str(path))
+
+
+def imagenet_weights(cfg: DictConfig, tags: dict[str, str]) -> tuple[dict | None, str | None]:
+    """(ImageNet state dict or None, why it is unavailable or None). Without weights a run stops with the message
+    that says how to provide them, unless ``init.fallback=random`` (tables) lets it train from random init."""
+    if not cfg.init.pretrained:
+        return None, None
+    try:
+        return load_imagenet_state_dict(cfg.model.net.arch, cfg.init.weights_path, cfg.init.weights), None
+    except ImageNetWeightsError as exc:
+        if cfg.init.get("fallback") == "random":
+            tags["init_effective"] = "random (ImageNet weights unavailable)"
+            return None, None
+        if OmegaConf.select(cfg, "table") is None:
+            raise
+        return None, f"ImageNet weights unavailable: {exc}"
+
+
+def train(cfg: DictConfig) -> dict[str, float]:
+    """One run of the composed config; returns the final test metrics.
+
+    In a table sweep a cell that already has a finished run of the same config is not trained again (the run is
+    counted in this sweep too), and a cell that cannot run (ImageNet weights unavailable) is recorded as such."""
+    check_config(cfg)
+    tags = tracking.run_tags(cfg)
+    imagenet_state, unavailable = imagenet_weights(cfg, tags)
+    in_table = OmegaConf.select(cfg, "table") is not None
+    if in_table:
+        experiment_id = tracking.ensure_experiment(
+            cfg.logger.tracking_uri, cfg.logger.experiment_name, cfg.logger.artifact_location)
+        client = MlflowClient(tracking_uri=cfg.logger.tracking_uri)
+        if unavailable:
+            tracking.record_unavailable(client, experiment_id, tags, unavailable.split(":")[0])
+            log.warning("%s: %s", tracking.run_name(tags), unavailable)
+            return {}
+        done = tracking.finished_run(client, experiment_id, tags["config_hash"])
+        if done is not None:
+            tracking.adopt_run(client, done, tags.get("sweep_id"))
+            log.info("%s: finished run %s has this config, not training again", tracking.run_name(tags),
+                     done.info.run_id)
+            return {k: v for k, v in done.data.metrics.items() if k.startswith("test/")}
+    output_dir = Path(cfg.paths.output_dir)
+    output_dir.mkdir(parents=True, exist_ok=True)
+    if cfg.ckpt_path is not None:  # keep the checkpoints together, so the best one so far stays known
+        OmegaConf.update(cfg, "callbacks.model_checkpoint.dirpath", str(Path(cfg.ckpt_path).resolve().parent))
+    pl.seed_everything(cfg.seed, workers=True)
+    warnings.filterwarnings("ignore", ".*does not have many workers.*")
+
+    data = prepare(cfg)
+    datamodule = SteeringDataModule(data, **cfg.data, sequence_length=cfg.model.sequence_length, seed=cfg.seed)
+    module = build_module(cfg, data, imagenet_state)
+    tracking.ensure_experiment(cfg.logger.tracking_uri, cfg.logger.experiment_name, cfg.logger.artifact_location)
+    logger = instantiate(cfg.logger, run_name=tracking.run_name(tags), tags=tags)
+    callbacks = [instantiate(c) for c in cfg.callbacks.values()]
+    trainer = instantiate(cfg.trainer, logger=logger, callbacks=callbacks, default_root_dir=str(output_dir))
+    client, run_id = logger.experiment, logger.run_id
+    try:
+        log_inputs(logger, cfg, data, output_dir)
+        trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.ckpt_path)
+        client.update_run(run_id, status="RUNNING")  # fit's teardown marked the run finished; the test is to come
+        trainer.test(module, datamodule=datamodule, ckpt_path="best")
+        predictions = tracking.write_predictions(
+            output_dir / "test_predictions.csv", data.split("test"), module.test_predictions,
+            recordings=data.info.get("recordings"),
+        )
+        client.log_artifact(run_id, str(predictions))
+    except BaseException:
+        client.set_terminated(run_id, "FAILED")
+        raise
+    client.set_terminated(run_id, "FINISHED")
+    return {k: float(v) for k, v in trainer.callback_metrics.items() if k.startswith("test/")}
+
+
+@hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="train")
+def main(cfg: DictConfig) -> float:
+    """Console entry point; returns the test RMSE (for Hydra sweepers that optimise)."""
+    return train(cfg).get("test/rmse_deg", float("nan"))
+
+
+if __name__ == "__main__":
+    main()

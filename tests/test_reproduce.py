@@ -1,0 +1,38 @@
+"""evsteer-reproduce end to end on the smoke preset: a table sweep, its table, and resuming it without re-training."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+from mlflow.tracking import MlflowClient
+
+
+def reproduce(root, *overrides):
+    return subprocess.run(
+        [sys.executable, "-m", "evsteer.cli.reproduce", "table1", "preset=smoke", "modality.window_ms=10,50",
+         f"paths.root_dir={root}", *overrides], capture_output=True, text=True, timeout=900)
+
+
+def test_smoke_table_runs_writes_its_table_and_resumes_without_retraining(tmp_path):
+    first = reproduce(tmp_path)
+    assert first.returncode == 0, first.stderr[-3000:]
+    client = MlflowClient(tracking_uri=f"sqlite:///{tmp_path}/mlflow.db")
+    experiments = [e.experiment_id for e in client.search_experiments()]
+    runs = client.search_runs(experiments)
+    assert sorted(r.data.tags["row"] for r in runs) == ["10", "50"]
+    assert all(r.info.status == "FINISHED" and r.data.tags["table"] == "table1" for r in runs)
+    table = (tmp_path / "results" / "table1.md").read_text()
+    assert "| 10 ms |" in table and "0.790" in table and table.count("missing") == 6  # 25, 100, 200 ms not run
+    assert "Training preset: smoke" in table and "dataset preset smoke" in table
+    assert (tmp_path / "results" / "fig7_rmse_vs_integration_time.png").stat().st_size > 10_000
+
+    second = reproduce(tmp_path)  # e.g. after an interruption: every cell already has a finished run
+    assert second.returncode == 0, second.stderr[-3000:]
+    again = client.search_runs(experiments)
+    assert sorted(r.info.run_id for r in again) == sorted(r.info.run_id for r in runs)  # nothing trained twice
+    sweeps = {s for r in again for s in r.data.tags["sweeps"].split(",")}
+    assert len(sweeps) == 2 and all(len(r.data.tags["sweeps"].split(",")) == 2 for r in again)
+    rebuilt = (tmp_path / "results" / "table1.md").read_text()
+    newest = max(sweeps)
+    assert f"Sweep: {newest} (2 finished runs)" in rebuilt

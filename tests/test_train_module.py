@@ -1,0 +1,100 @@
+"""The LightningModule, losses, schedule and datamodule, on a small in-memory stand-in for the prepared data."""
+
+import math
+
+import numpy as np
+import pytest
+import pytorch_lightning as pl
+import torch
+from sklearn.metrics import explained_variance_score
+from steering_fakes import FakePreparedData
+
+from evsteer.models import CNNLSTM, PilotNet
+from evsteer.training.datamodule import EpochBatches, SampleBatches, SteeringDataModule
+from evsteer.training.module import HardMiningMSELoss, InverseTimeDecay, MSELoss, SteeringRegressor
+
+torch.set_num_threads(1)
+
+
+def test_inverse_time_decay_is_keras_decay():
+    schedule = InverseTimeDecay(1e-4)
+    assert schedule(0) == 1.0
+    assert schedule(10_000) == pytest.approx(0.5)
+    net = torch.nn.Linear(1, 1)
+    optimizer = torch.optim.Adam(net.parameters(), lr=1e-4)
+    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, schedule)
+    for _ in range(100):
+        optimizer.step()
+        scheduler.step()
+    assert optimizer.param_groups[0]["lr"] == pytest.approx(1e-4 / (1 + 1e-4 * 100))
+
+
+def test_hard_mining_k_schedule_and_loss():
+    loss = HardMiningMSELoss(k_max=32, k_min=10, start_epoch=30, tau=30)
+    assert loss.k(0) == loss.k(30) == 32
+    assert loss.k(60) == round(32 - 22 * (1 - math.exp(-1)))
+    assert loss.k(1000) == 10
+    assert HardMiningMSELoss(k_max=8, k_min=10).k(100) == 8
+    pred, target = torch.arange(40.0), torch.zeros(40)
+    assert loss(pred, target, epoch=0) == pytest.approx(float((torch.arange(8.0, 40.0) ** 2).mean()))
+    assert loss(pred[:5], target[:5], epoch=0) == pytest.approx(MSELoss()(pred[:5], target[:5], 0).item())
+
+
+def test_epoch_batches_are_seeded_permutations():
+    sampler = EpochBatches(10, 4, shuffle=True, seed=7)
+    first = list(sampler)
+    assert [len(b) for b in first] == [4, 4, 2]
+    assert sorted(i for b in first for i in b) == list(range(10))
+    assert list(EpochBatches(10, 4, shuffle=True, seed=7)) == first
+    sampler.set_epoch(1)
+    assert list(sampler) != first
+    assert list(EpochBatches(10, 4, shuffle=False)) == [[0, 1, 2, 3], [4, 5, 6, 7], [8, 9]]
+    assert len(EpochBatches(10, 4, shuffle=False, drop_last=True)) == 2
+
+
+def test_sample_batches_serve_frames_and_sequences():
+    data = FakePreparedData(channels=1)
+    train = data.split("train")
+    batch = SampleBatches(train)[[5, 1, 3]]
+    assert batch["x"].shape == (3, 1, 64, 64) and batch["x"].dtype == torch.float32
+    assert batch["index"].tolist() == [1, 3, 5]
+    np.testing.assert_array_equal(batch["y"].numpy(), train.labels_norm[[1, 3, 5]])
+    np.testing.assert_allclose(batch["y_deg"].numpy(), train.labels_deg[[1, 3, 5]], rtol=1e-6)
+    sequences = SampleBatches(train, sequence_length=4)[[6, 7]]["x"]
+    assert sequences.shape == (2, 4, 1, 64, 64)
+    np.testing.assert_array_equal(sequences[0, -1].numpy(), train.images[6])
+    np.testing.assert_array_equal(sequences[0, 0].numpy(), train.images[3])
+
+
+def fit(data, net, sequence_length=None, epochs=2):
+    pl.seed_everything(0, workers=True)
+    module = SteeringRegressor(net(), MSELoss(), lambda p: torch.optim.Adam(p, lr=1e-3), data.denormalize,
+                               scheduler=lambda o: torch.optim.lr_scheduler.LambdaLR(o, InverseTimeDecay(1e-4)))
+    trainer = pl.Trainer(max_epochs=epochs, accelerator="cpu", deterministic=True, logger=False,
+                         enable_checkpointing=False, enable_progress_bar=False, enable_model_summary=False)
+    datamodule = SteeringDataModule(data, batch_size=16, sequence_length=sequence_length, seed=0)
+    trainer.fit(module, datamodule=datamodule)
+    fit_metrics = set(trainer.callback_metrics)
+    metrics = trainer.test(module, datamodule=datamodule, verbose=False)[0]
+    return metrics, module.test_predictions, fit_metrics
+
+
+def test_fit_reports_metrics_in_degrees_and_is_deterministic():
+    data = FakePreparedData(channels=1)
+    metrics, predictions, fit_metrics = fit(data, lambda: PilotNet((1, 64, 64)))
+    test = data.split("test")
+    assert sorted(predictions["index"].tolist()) == list(range(len(test)))
+    np.testing.assert_allclose(predictions["truth_deg"], test.labels_deg[predictions["index"]], rtol=1e-6)
+    expected_rmse = np.sqrt(np.mean((predictions["truth_deg"] - predictions["prediction_deg"]) ** 2))
+    assert metrics["test/rmse_deg"] == pytest.approx(expected_rmse, rel=1e-5)
+    assert metrics["test/eva"] == pytest.approx(
+        explained_variance_score(predictions["truth_deg"], predictions["prediction_deg"]), rel=1e-5, abs=1e-6)
+    assert {"train/loss", "val/loss", "val/rmse_deg", "val/eva"} <= fit_metrics
+    again, _, _ = fit(data, lambda: PilotNet((1, 64, 64)))
+    assert again == metrics
+
+
+def test_fit_recurrent_model_on_sequences():
+    data = FakePreparedData(channels=1, n={"train": 32, "val": 16, "test": 16})
+    metrics, predictions, _ = fit(data, lambda: CNNLSTM((1, 64, 64)), sequence_length=3, epochs=1)
+    assert np.isfinite(metrics["test/rmse_deg"]) and len(predictions["index"]) == 16
