@@ -39,10 +39,15 @@ def relative_error_by_angle(truth: np.ndarray, prediction: np.ndarray) -> tuple[
     return np.sqrt(ANGLE_BINS[:-1].clip(min=0.5) * ANGLE_BINS[1:]), medians
 
 
-def _footer(fig, result: TableResult) -> None:
+def _save(fig, result: TableResult, path: Path) -> Path:
+    """Label the figure with where our numbers come from, write it as PNG and free it."""
     data = ", ".join(result.tag_values("dataset")) or "unknown data"
     fig.text(0.01, 0.01, f"ours: {data}, preset {', '.join(result.tag_values('preset'))}, sweep {result.sweep_id}",
              fontsize=7, color="gray")
+    fig.tight_layout(rect=(0, 0.03, 1, 1))
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
 
 
 def figure6(client: MlflowClient, table1: TableResult, path: Path) -> Path:
@@ -58,11 +63,7 @@ def figure6(client: MlflowClient, table1: TableResult, path: Path) -> Path:
     ax.set(xscale="log", xlabel="|ground-truth steering angle| (deg)", ylabel="median relative error",
            title="Fig. 6: relative error vs ground-truth angle (ours)")
     ax.legend()
-    _footer(fig, table1)
-    fig.tight_layout(rect=(0, 0.03, 1, 1))
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(fig, table1, path)
 
 
 def figure7(table1: TableResult, path: Path) -> Path:
@@ -79,11 +80,7 @@ def figure7(table1: TableResult, path: Path) -> Path:
     ax.set(xscale="log", xlabel="integration time T (ms)", ylabel="RMSE (deg)", title="Fig. 7: RMSE vs integration time")
     ax.set_xticks(times, [f"{t:g}" for t in times])
     ax.legend()
-    _footer(fig, table1)
-    fig.tight_layout(rect=(0, 0.03, 1, 1))
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(fig, table1, path)
 
 
 def figure8(client: MlflowClient, table6: TableResult, path: Path) -> Path:
@@ -101,8 +98,4 @@ def figure8(client: MlflowClient, table6: TableResult, path: Path) -> Path:
     ax.set(xlabel="training step", ylabel="training loss (normalised MSE)",
            title="Fig. 8: ResNet50 training loss, ImageNet vs random init")
     ax.legend()
-    _footer(fig, table6)
-    fig.tight_layout(rect=(0, 0.03, 1, 1))
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(fig, table6, path)
