@@ -36,3 +36,16 @@ def test_smoke_table_runs_writes_its_table_and_resumes_without_retraining(tmp_pa
     rebuilt = (tmp_path / "results" / "table1.md").read_text()
     newest = max(sweeps)
     assert f"Sweep: {newest} (2 finished runs)" in rebuilt
+
+
+def test_a_table_cell_without_imagenet_weights_is_recorded_as_unavailable(tmp_path):
+    out = subprocess.run(
+        [sys.executable, "-m", "evsteer.training.train", "table=table6", "+arm=resnet50_imagenet", "preset=smoke",
+         f"paths.root_dir={tmp_path}", f"init.weights_path={tmp_path}/absent.pth"],
+        capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    client = MlflowClient(tracking_uri=f"sqlite:///{tmp_path}/mlflow.db")
+    (run,) = client.search_runs([e.experiment_id for e in client.search_experiments()])
+    assert run.info.status == "FINISHED" and run.data.tags["unavailable"] == "ImageNet weights unavailable"
+    assert run.data.tags["row"] == "resnet50_imagenet" and not run.data.metrics
+    assert not (tmp_path / "data").exists()  # nothing was generated or trained

@@ -62,7 +62,8 @@ def test_table_contents_match_the_paper_protocol():
     assert (t6["cnn_lstm"].model.name, t6["cnn_lstm"].modality.name) == ("cnn_lstm", "grayscale")
     assert (t6["resnet50_imagenet"].init.name, t6["resnet50_random"].init.name) == ("imagenet", "random")
     assert all(j.modality.name == "events" for k, j in t6.items() if k.startswith("resnet"))
-    assert "fallback" not in t6["resnet50_imagenet"].init  # its row must say the weights were unavailable
+    assert t6["resnet50_imagenet"].init.fallback is None  # its row must say the weights were unavailable
+    assert t6["resnet18"].init.fallback == "random" and {j.init.fallback for j in t1} == {"random"}
 
 
 def test_seeds_and_overrides_multiply_and_replace_the_grid():
