@@ -2,13 +2,12 @@
 # Physics lives in conf/synth/condition/*.yaml, dataset sizes in conf/synth/preset/*.yaml; the dataset's folder
 # comes from conf/dataset/synthetic.yaml, the same place training and preparation look.
 #   evsteer-synth                                   # default preset into data/synthetic/default
-#   evsteer-synth dataset.preset=smoke n_jobs=2 preview=true
+#   evsteer-synth dataset.preset=smoke dataset.n_jobs=2 preview=true
 defaults:
   - paths: default
   - dataset: synthetic
   - _self_
 
-n_jobs: 1                 # recordings generated in parallel processes
 force: false              # regenerate even if the dataset exists with the same config hash
 preview: false            # also write <recording>.png: APS frame | event histogram | steering trace
 

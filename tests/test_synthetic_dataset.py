@@ -142,7 +142,7 @@ def test_cli_config_writes_where_the_training_config_reads():
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
         synth = compose("synth", overrides=["dataset.preset=smoke"])
     assert synth.dataset.root == str(PROJECT_ROOT / "data" / "synthetic" / "smoke")
-    assert synth.n_jobs == 1 and synth.preview is False
+    assert synth.dataset.n_jobs == 2 and synth.preview is False
 
 
 @pytest.mark.slow
@@ -150,7 +150,7 @@ def test_cli_generates_smoke_dataset_with_previews(tmp_path):
     root = tmp_path / "smoke"
     run = subprocess.run(
         [sys.executable, "-m", "evsteer.data.synthetic.cli", "dataset.preset=smoke", f"dataset.root={root}",
-         "n_jobs=2", "preview=true", f"hydra.run.dir={tmp_path / 'hydra'}"],
+         "dataset.n_jobs=2", "preview=true", f"hydra.run.dir={tmp_path / 'hydra'}"],
         capture_output=True, text=True, timeout=600,
     )
     assert run.returncode == 0, run.stderr[-2000:]

@@ -4,3 +4,4 @@ kind: synthetic
 preset: default  # synthetic dataset preset: smoke (CI, seconds) or default (several recordings per subset)
 root: ${paths.data_dir}/synthetic/${dataset.preset}
 manifest: ${dataset.root}/manifest.csv
+n_jobs: 2        # recordings generated in parallel processes when the dataset is missing (-1: all cores)

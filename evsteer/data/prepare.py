@@ -520,7 +520,7 @@ def _dataset_entries(cfg: DictConfig) -> tuple[str, list[ManifestEntry]]:
     if ds.kind == "synthetic":
         from evsteer.data import synthetic
 
-        manifest = synthetic.ensure_dataset(ds.root, preset=ds.preset, n_jobs=_n_jobs(cfg.preparation.n_jobs))
+        manifest = synthetic.ensure_dataset(ds.root, preset=ds.preset, n_jobs=_n_jobs(ds.n_jobs))
     elif ds.kind == "manifest":
         manifest = ds.manifest
     else:

@@ -13,7 +13,7 @@ from evsteer.data.synthetic.dataset import ensure_dataset
 def main(cfg: DictConfig) -> None:
     if cfg.dataset.kind != "synthetic":
         raise SystemExit(f"evsteer-synth makes synthetic datasets; dataset={cfg.dataset.name} is of kind {cfg.dataset.kind}")
-    manifest = ensure_dataset(cfg.dataset.root, cfg.dataset.preset, int(cfg.n_jobs), force=bool(cfg.force),
+    manifest = ensure_dataset(cfg.dataset.root, cfg.dataset.preset, int(cfg.dataset.n_jobs), force=bool(cfg.force),
                               preview=bool(cfg.preview))
     print(manifest)
 
