@@ -5,13 +5,15 @@
 Writes a recording (default 60 s at ~1 M events/s) to a temporary folder, then prints events per second of
 ``Recording.events()`` (HDF5 reading included) next to a straightforward per-packet decoder (one h5py read and one
 NumPy decode per row), their ratio, the time to read only the rows, and the peak memory of iterating the recording
-in one-second windows against reading it whole (resident set, VmHWM). Targets: >= 50 M events/s on one core, >= 4x the per-packet decoder.
+in one-second windows against reading it whole (peak resident set of a fresh process). Targets: >= 50 M events/s on one core, >= 4x the per-packet decoder.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -69,34 +71,18 @@ def read_rows_only(path: Path) -> float:
     return time.perf_counter() - start
 
 
-def peak_rss_growth(run) -> int:
-    """Growth of the peak resident set (VmHWM, reset first through /proc/self/clear_refs) while ``run()`` runs."""
-
-    def rss(field: str) -> int:
-        for line in Path("/proc/self/status").read_text().splitlines():
-            if line.startswith(field):
-                return int(line.split()[1]) * 1024
-        raise RuntimeError(field)
-
-    Path("/proc/self/clear_refs").write_text("5")
-    before = rss("VmRSS:")
-    run()
-    return rss("VmHWM:") - before
-
-
-def windowed_peak(path: Path) -> tuple[int, int]:
-    """Peak memory growth (bytes) of iterating in 1 s windows, and of one whole read."""
-    counts = []
-    with Recording(path) as rec:
-        start, end = rec.host_span_us
-
-        def windows():
-            counts.append(sum(len(rec.events(t, t + 1_000_000)) for t in range(start - 1_000_000, end, 1_000_000)))
-
-        windowed = peak_rss_growth(windows)
-        full = peak_rss_growth(lambda: counts.append(len(rec.events())))
-    assert counts[0] == counts[1], counts
-    return windowed, full
+def peak_rss(path: Path, mode: str) -> int:
+    """Peak resident set (VmHWM, bytes) of a fresh process that reads the recording in 1 s windows or whole."""
+    code = (
+        "import sys; from pathlib import Path; from evsteer.data.ddd17 import Recording\n"
+        "rec = Recording(sys.argv[1]); a, b = rec.host_span_us\n"
+        "n = sum(len(rec.events(t, t + 1_000_000)) for t in range(a - 1_000_000, b, 1_000_000)) "
+        "if sys.argv[2] == 'windows' else len(rec.events())\n"
+        "hwm = [l for l in Path('/proc/self/status').read_text().splitlines() if l.startswith('VmHWM')][0]\n"
+        "print(n, int(hwm.split()[1]) * 1024)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code, str(path), mode], capture_output=True, text=True, check=True)
+    return int(out.stdout.split()[1])
 
 
 def output_floor(n: int) -> float:
@@ -133,7 +119,7 @@ def main() -> None:
         n_base = per_packet_decode(path)
         base = time.perf_counter() - t
         assert n == n_base, (n, n_base)
-        windowed, full = windowed_peak(path)
+        windowed, full = peak_rss(path, "windows"), peak_rss(path, "whole")
         floor = output_floor(n)
     print(f"events                      {n:,}")
     print(f"rows read only (h5py)       {rows_s:6.2f} s")
@@ -142,7 +128,8 @@ def main() -> None:
     print(f"ratio                       {base / ours:6.1f}x  (target >= 4x)")
     print(f"  of which the output's first touch {floor:5.2f} s (allocate + fill {n * 13 / 1e6:,.0f} MB from ready "
           f"columns); without it {n / (ours - floor) / 1e6:.1f} M events/s")
-    print(f"peak memory growth, 1 s windows {windowed / 1e6:7.1f} MB   whole read {full / 1e6:7.1f} MB")
+    print(f"peak resident memory, 1 s windows {windowed / 1e6:7.1f} MB   whole read {full / 1e6:7.1f} MB "
+          f"(fresh processes, interpreter and libraries included)")
     print(f"threads: OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')} (decode is single-threaded NumPy)")
 
 

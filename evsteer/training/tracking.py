@@ -7,6 +7,7 @@ dataset has its own experiment whose artifact location is pinned when it is crea
 from __future__ import annotations
 
 import csv
+import functools
 import hashlib
 import json
 import os
@@ -72,8 +73,10 @@ def config_hash(cfg: DictConfig, exclude: Sequence[str] = BOOKKEEPING_KEYS) -> s
     return hashlib.sha256(json.dumps(container, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
+@functools.cache
 def code_version() -> str:
-    """The commit the code runs from (``-dirty`` when tracked files differ from it), or ``unknown``."""
+    """The commit the code runs from (``-dirty`` when tracked files differ from it), or ``unknown``; read once per
+    process, when the code was loaded, so that every job of a sweep names the code it really ran."""
     root = Path(__file__).resolve().parents[2]
     try:
         commit = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], cwd=root, capture_output=True, text=True,

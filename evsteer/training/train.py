@@ -152,6 +152,9 @@ def train(cfg: DictConfig) -> dict[str, float]:
     return {k: float(v) for k, v in trainer.callback_metrics.items() if k.startswith("test/")}
 
 
+tracking.code_version()  # the commit of the code this process loaded
+
+
 @hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="train")
 def main(cfg: DictConfig) -> float:
     """Console entry point; returns the test RMSE (for Hydra sweepers that optimise)."""
