@@ -132,6 +132,11 @@ def _overwrite_row(path, row: int, header: np.ndarray | None = None, payload: np
         f["dvs/data"][row] = cells
 
 
+def _polarity_rows_of_size(path, size: int) -> list[int]:
+    with h5py.File(path) as f:
+        return [i for i, h in enumerate(f["dvs/data"][:, 1]) if h.size == size]
+
+
 def _polarity_rows(path) -> list[int]:
     with h5py.File(path) as f:
         headers = f["dvs/data"][:, 1]
@@ -161,9 +166,11 @@ def test_header_of_the_wrong_size(tmp_path, make_events):
     path = write_recording(tmp_path / "rec.hdf5", make_events(5_000, 0, 0.5), imu_rate_hz=None)
     for row in _polarity_rows(path):
         _overwrite_row(path, row, header=np.zeros(27, np.uint8))
+    rec = Recording(path)
     with pytest.raises(RecordingError, match=r"rec\.hdf5.*no polarity events") as info:
-        Recording(path).events()
+        rec.events()
     assert isinstance(info.value, ValueError)
+    assert rec.diagnostics.damaged_packets == len(_polarity_rows_of_size(path, 27))  # each counted once
     with Recording(path, strict=True) as rec, pytest.raises(RecordingError, match="header is 27 bytes"):
         rec.events()
 
@@ -207,6 +214,24 @@ def test_recording_without_polarity_events(tmp_path):
         assert len(rec.frames()[0]) == 3
         with pytest.raises(RecordingError, match="no polarity events"):
             rec.events()
+
+
+def test_frames_then_events_count_each_row_once(tmp_path, make_events):
+    ev = make_events(20_000, 0, 1.0)
+    valid = np.empty(len(ev), EVENT_DTYPE.descr + [("valid", "u1")])
+    for name in EVENT_DTYPE.names:
+        valid[name] = ev[name]
+    valid["valid"] = np.arange(len(ev)) % 4 != 0
+    path = write_recording(tmp_path / "rec.hdf5", valid, frames=np.zeros((5, 260, 346), np.uint16),
+                           frame_times=np.arange(1, 6) * 150_000, packet_events=1000)
+    with Recording(path) as rec:
+        rec.frames()
+        rec.frames()
+        assert rec.diagnostics.invalid_events == 0  # frames alone do not decode events
+        rec.events()
+        rec.events()
+        d = rec.diagnostics
+        assert d.invalid_events == 5_000 and d.packets[caer.FRAME] == 5 and d.rows_decoded == d.rows
 
 
 def test_empty_rows_in_the_middle_are_counted(tmp_path, make_events):

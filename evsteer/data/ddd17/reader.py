@@ -110,9 +110,6 @@ class ClockFit:
         np.rint(shift, out=shift)
         return d + shift.astype(np.int64)
 
-    def to_device(self, host_us: float) -> float:
-        return self.device_ref_us + (host_us - self.device_ref_us - self.offset_us) / (1.0 + self.slope)
-
     @property
     def drift_ppm(self) -> float:
         return self.slope * 1e6
@@ -179,7 +176,8 @@ class Recording:
             raise
         self._clock: ClockFit | None = None
         self._diag = Diagnostics(rows=self._n_rows, tail_rows=self._tail_rows)
-        self._seen = np.zeros(self._n_rows, bool)  # rows already counted in the diagnostics
+        self._seen = np.zeros(self._n_rows, bool)  # rows already counted in the diagnostics ...
+        self._events_seen = np.zeros(self._n_rows, bool)  # ... and rows whose events were counted
 
     # ---------------------------------------------------------------- opening
     def _error(self, problem: str) -> RecordingError:
@@ -255,8 +253,9 @@ class Recording:
         header_len = np.fromiter((c.size for c in header_cells), np.int64, n)
         present = (host > 0) & (header_len > 0)
         ok = present & (header_len == caer.HEADER_SIZE)
-        for i in np.flatnonzero(present & ~ok):
-            self._damaged(start + i, f"header is {header_len[i]} bytes, expected {caer.HEADER_SIZE}", new[i])
+        for i in np.flatnonzero(present & ~ok):  # counted once, when the payloads are parsed too
+            self._damaged(start + i, f"header is {header_len[i]} bytes, expected {caer.HEADER_SIZE}",
+                          new[i] and payload_len is not None)
         headers = np.zeros(n, caer.HEADER_DTYPE)
         if ok.any():
             headers[ok] = np.concatenate(list(header_cells[ok])).view(caer.HEADER_DTYPE)
@@ -288,8 +287,9 @@ class Recording:
         ranges = [(first + int(a), first + int(b), header_cells[a:b]) for a, b in zip(bounds[:-1], bounds[1:])]
         return ranges, n_events
 
-    def _decode(self, start: int, stop: int, header_cells: np.ndarray) -> _Group:
-        """Decode rows [start, stop); diagnostics count each row once however often it is decoded."""
+    def _decode(self, start: int, stop: int, header_cells: np.ndarray, events: bool = True) -> _Group:
+        """Decode rows [start, stop) (polarity events only if ``events``); diagnostics count each row, and each
+        row's events, once however often they are decoded."""
         payloads = self._read(start, stop, 2)
         n = len(payloads)
         payload_len = np.fromiter((c.size for c in payloads), np.int64, n)
@@ -297,8 +297,9 @@ class Recording:
         new = ~self._seen[start:stop]
         etype, number = headers["etype"], headers["enumber"].astype(np.int64)
 
-        polarity = np.flatnonzero(ok & (etype == caer.POLARITY) & (number > 0))
-        device_t, x, y, p = self._decode_polarity(payloads[polarity], headers[polarity], new[polarity])
+        polarity = np.flatnonzero(ok & (etype == caer.POLARITY) & (number > 0) & events)
+        new_events = ~self._events_seen[start:stop]
+        device_t, x, y, p = self._decode_polarity(payloads[polarity], headers[polarity], new_events[polarity])
         first_event_device = None
         if len(polarity):
             last = polarity[-1]
@@ -327,6 +328,8 @@ class Recording:
             self._diag.timestamp_resets += int(np.count_nonzero(kinds == caer.TIMESTAMP_RESET))
 
         self._seen[start:stop] = True
+        if events:
+            self._events_seen[start:stop] = True
         return _Group(
             device_t=device_t,
             x=x,
@@ -372,11 +375,11 @@ class Recording:
             device_t, x, y, p = device_t[order], x[order], y[order], p[order]
         return device_t, x, y, p
 
-    def _decoded(self, first: int, last: int):
+    def _decoded(self, first: int, last: int, events: bool = True):
         """Decoded groups of rows [first, last), in order."""
         ranges, _ = self._groups(first, last)
         for a, b, header_cells in ranges:
-            yield self._decode(a, b, header_cells)
+            yield self._decode(a, b, header_cells, events)
 
     # ---------------------------------------------------------------- clock
     @property
@@ -391,7 +394,8 @@ class Recording:
                 device, host = zip(*(self._clock_samples(a, a + CHUNK_ROWS) for a in range(0, self._n_rows, CHUNK_ROWS)))
                 device, host = np.concatenate(device), np.concatenate(host)
             if len(device) == 0:
-                self._groups(0, self._n_rows)  # counts the damage (raises on it when strict)
+                for _ in self._decoded(0, self._n_rows):  # counts the damage (raises on it when strict)
+                    pass
                 raise self._error("no polarity events or frames in the whole recording")
             order = np.argsort(device, kind="stable")
             self._clock = robust_clock_fit(device[order], host[order])
@@ -499,7 +503,7 @@ class Recording:
     def _frames(self, t0_us, t1_us) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         clock = self.clock
         times, images, exposures = [], [], []
-        for group in self._decoded(*self._row_range(t0_us, t1_us)):
+        for group in self._decoded(*self._row_range(t0_us, t1_us), events=False):
             if not len(group.frame_device_t):
                 continue
             t = clock.to_host(group.frame_device_t)
