@@ -94,3 +94,12 @@ def test_equals_tonic_to_frame(make_events, window_us):
     assert oracle.shape[0] == n_windows
     np.testing.assert_array_equal(ours, oracle[:, ::-1].astype(np.uint16))
     assert ours.sum() > 0
+
+
+@pytest.mark.parametrize("field, value", [("x", 400), ("y", 300), ("p", 2)])
+def test_events_off_the_sensor_raise_instead_of_landing_elsewhere(field, value):
+    ev = np.zeros(3, EVENT_DTYPE)
+    ev["t"] = [0, 1, 2]
+    ev[field][1] = value
+    with pytest.raises(ValueError, match="outside the 346 x 260 sensor"):
+        event_histograms(ev, np.array([0, 10]))

@@ -206,3 +206,15 @@ def test_relative_error_bins():
     centres, medians = relative_error_by_angle(truth, truth * 1.5)
     assert np.nanmax(medians) == pytest.approx(0.5) and np.isnan(medians[-1])
     assert len(centres) == len(medians)
+
+
+def test_a_random_init_fallback_never_stands_in_for_imagenet_weights(store):
+    from evsteer.training.tracking import finished_run
+
+    client, experiment, _ = store
+    run_id = add_run(client, experiment, "table1", "50", "events", 0, "s", eva=0.1, rmse=5.0, config_hash="abc",
+                     init_effective="random (ImageNet weights unavailable)")
+    fallback = {"config_hash": "abc", "init_effective": "random (ImageNet weights unavailable)"}
+    assert finished_run(client, experiment, fallback).info.run_id == run_id
+    assert finished_run(client, experiment, {"config_hash": "abc"}) is None  # weights available now: train again
+    assert finished_run(client, experiment, {"config_hash": "other"}) is None

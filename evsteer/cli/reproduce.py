@@ -50,6 +50,7 @@ def store_and_results(table: str, overrides: list[str]) -> tuple[str, Path, Path
 
 
 def reproduce(table: str, overrides: list[str], command: str) -> int:
+    """Run one table's sweep under a new sweep id, then write its table from that sweep; the sweep's exit code."""
     uri, results_dir, root = store_and_results(table, overrides)
     sweep_id = f"{table}-{dt.datetime.now(dt.timezone.utc):%Y%m%dT%H%M%S%f}"
     args = [f"table={table}", f"table.sweep_id={sweep_id}", f"hydra.sweep.dir={root}/multirun/{table}/{sweep_id}",
@@ -60,7 +61,11 @@ def reproduce(table: str, overrides: list[str], command: str) -> int:
     if code != 0:
         print(f"evsteer-reproduce: the sweep of {table} failed (exit {code}); finished cells are kept, re-run the "
               f"same command to resume", file=sys.stderr)
-    build_table(table, uri, results_dir, sweep_id, command)
+    try:
+        build_table(table, uri, results_dir, sweep_id, command)
+    except ValueError as exc:  # no finished run in this sweep at all
+        print(f"evsteer-reproduce: {exc}", file=sys.stderr)
+        return code or 1
     return code
 
 

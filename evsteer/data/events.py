@@ -60,12 +60,10 @@ def event_histograms(events: np.ndarray, t_edges: np.ndarray, height: int = 260,
         lo, hi = bounds[k], bounds[k + 1]
         if hi == lo:
             continue
-        try:
-            counts = np.bincount(linear_index(events[lo:hi], height, width, buffer), minlength=2 * plane)
-        except ValueError:  # negative index
-            counts = np.zeros(0)
-        if len(counts) != 2 * plane:
+        window = events[lo:hi]
+        if window["x"].max() >= width or window["y"].max() >= height or window["p"].max() > 1:
             raise ValueError(f"events outside the {width} x {height} sensor or with polarity other than 0/1")
+        counts = np.bincount(linear_index(window, height, width, buffer), minlength=2 * plane)
         if hi - lo > COUNT_MAX:
             np.minimum(counts, COUNT_MAX, out=counts)
         flat[k] = counts

@@ -42,8 +42,10 @@ class EpochBatches(Sampler[list[int]]):
     """Index batches of ``n`` samples: a permutation drawn from (seed, epoch) when ``shuffle``, else in order.
     Lightning calls ``set_epoch``, so an epoch's order does not depend on what ran before it."""
 
-    def __init__(self, n: int, batch_size: int, shuffle: bool, seed: int = 0, drop_last: bool = False) -> None:
+    def __init__(self, n: int, batch_size: int, shuffle: bool, seed: int = 0, drop_last: bool = False,
+                 per_epoch: bool = True) -> None:
         self.n, self.batch_size, self.shuffle, self.seed, self.drop_last = n, batch_size, shuffle, seed, drop_last
+        self.per_epoch = per_epoch
         self.epoch = 0
 
     def set_epoch(self, epoch: int) -> None:
@@ -53,7 +55,8 @@ class EpochBatches(Sampler[list[int]]):
         return self.n // self.batch_size if self.drop_last else -(-self.n // self.batch_size)
 
     def __iter__(self) -> Iterator[list[int]]:
-        order = np.random.default_rng([self.seed, self.epoch]).permutation(self.n) if self.shuffle else np.arange(self.n)
+        key = [self.seed, self.epoch] if self.per_epoch else [self.seed]
+        order = np.random.default_rng(key).permutation(self.n) if self.shuffle else np.arange(self.n)
         for start in range(0, len(self) * self.batch_size, self.batch_size):
             yield order[start:start + self.batch_size].tolist()
 
@@ -75,14 +78,14 @@ class SteeringDataModule(pl.LightningDataModule):
         self.eval_batch_size = eval_batch_size or batch_size
         self.num_workers, self.sequence_length, self.seed = num_workers, sequence_length, seed
 
-    def _loader(self, split: str, batch_size: int, shuffle: bool) -> DataLoader:
+    def _loader(self, split: str, batch_size: int, shuffle: bool, per_epoch: bool = True) -> DataLoader:
         samples = self.data.split(split)
         if len(samples) == 0:
             raise ValueError(f"the {split} split has no samples (see the preparation config and the dataset)")
         return DataLoader(
             SampleBatches(samples, self.sequence_length),
             batch_size=None,
-            sampler=EpochBatches(len(samples), batch_size, shuffle, self.seed),
+            sampler=EpochBatches(len(samples), batch_size, shuffle, self.seed, per_epoch=per_epoch),
             num_workers=self.num_workers,
             persistent_workers=self.num_workers > 0,
         )
@@ -90,8 +93,10 @@ class SteeringDataModule(pl.LightningDataModule):
     def train_dataloader(self) -> DataLoader:
         return self._loader("train", self.batch_size, shuffle=True)
 
+    # Evaluation batches in one fixed random order: a preset that limits them (limit_val_batches) then evaluates
+    # a sample spread over the whole split, the same every epoch, instead of its first minutes.
     def val_dataloader(self) -> DataLoader:
-        return self._loader("val", self.eval_batch_size, shuffle=False)
+        return self._loader("val", self.eval_batch_size, shuffle=True, per_epoch=False)
 
     def test_dataloader(self) -> DataLoader:
-        return self._loader("test", self.eval_batch_size, shuffle=False)
+        return self._loader("test", self.eval_batch_size, shuffle=True, per_epoch=False)

@@ -75,13 +75,15 @@ def config_hash(cfg: DictConfig, exclude: Sequence[str] = BOOKKEEPING_KEYS) -> s
 
 @functools.cache
 def code_version() -> str:
-    """The commit the code runs from (``-dirty`` when tracked files differ from it), or ``unknown``; read once per
+    """The commit the code runs from (``-dirty`` when its code or configs differ from it, new files included), or
+    ``unknown``; read once per
     process, when the code was loaded, so that every job of a sweep names the code it really ran."""
     root = Path(__file__).resolve().parents[2]
     try:
         commit = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], cwd=root, capture_output=True, text=True,
                                 check=True, timeout=10).stdout.strip()
-        dirty = subprocess.run(["git", "diff", "--quiet", "HEAD", "--"], cwd=root, timeout=10).returncode != 0
+        dirty = bool(subprocess.run(["git", "status", "--porcelain", "--", "evsteer", "conf", "experiments"], cwd=root,
+                                    capture_output=True, text=True, check=True, timeout=10).stdout.strip())
     except (OSError, subprocess.SubprocessError):
         return "unknown"
     return commit + ("-dirty" if dirty else "")
@@ -121,13 +123,15 @@ def run_tags(cfg: DictConfig) -> dict[str, str]:
     return {key: str(value) for key, value in tags.items()}
 
 
-def finished_run(client: MlflowClient, experiment_id: str, config_hash: str) -> Any | None:
-    """The latest finished run that computed this config (same ``config_hash``) and has test metrics, if any."""
+def finished_run(client: MlflowClient, experiment_id: str, tags: Mapping[str, str]) -> Any | None:
+    """The latest finished run that computed this config (same ``config_hash`` and the same effective init: a
+    random-init fallback never stands in for ImageNet weights) and has test metrics, if any."""
     runs = client.search_runs(
-        [experiment_id], filter_string=f"tags.config_hash = '{config_hash}' and attributes.status = 'FINISHED'",
+        [experiment_id], filter_string=f"tags.config_hash = '{tags['config_hash']}' and attributes.status = 'FINISHED'",
         order_by=["attributes.start_time DESC"],
     )
-    return next((r for r in runs if "test/rmse_deg" in r.data.metrics and not r.data.tags.get("unavailable")), None)
+    return next((r for r in runs if "test/rmse_deg" in r.data.metrics and not r.data.tags.get("unavailable")
+                 and r.data.tags.get("init_effective") == tags.get("init_effective")), None)
 
 
 def adopt_run(client: MlflowClient, run: Any, sweep_id: str | None) -> None:

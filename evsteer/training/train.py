@@ -114,7 +114,7 @@ def train(cfg: DictConfig) -> dict[str, float]:
             tracking.record_unavailable(client, experiment_id, tags, unavailable.split(":")[0])
             log.warning("%s: %s", tracking.run_name(tags), unavailable)
             return {}
-        done = tracking.finished_run(client, experiment_id, tags["config_hash"])
+        done = tracking.finished_run(client, experiment_id, tags)
         if done is not None:
             tracking.adopt_run(client, done, tags.get("sweep_id"))
             log.info("%s: finished run %s has this config, not training again", tracking.run_name(tags),
