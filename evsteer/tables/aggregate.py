@@ -46,6 +46,8 @@ class Cell:
 
 @dataclass
 class TableResult:
+    """One sweep of a table reduced to its cells, with the runs it was reduced from (for the header)."""
+
     spec: TableSpec
     sweep_id: str | None
     cells: dict[tuple[str, str], Cell]
@@ -61,6 +63,7 @@ class TableResult:
 
 
 def sweeps_of(run: Run) -> set[str]:
+    """The sweeps a run counts in: the one that made it and those that adopted it."""
     tags = run.data.tags
     found = {s for s in tags.get("sweeps", "").split(",") if s}
     if tags.get("sweep_id"):

@@ -48,6 +48,7 @@ def header_lines(result: TableResult, command: str) -> list[str]:
 
 
 def render_markdown(result: TableResult, command: str) -> str:
+    """The table as in the paper (rows and columns), each metric as ours beside the paper's, under its header."""
     spec = result.spec
     with_input = any(r.input for r in spec.rows)
     head = [spec.row_header] + (["Input"] if with_input else [])
