@@ -23,15 +23,15 @@ def write_preview(recording: str | os.PathLike, png: str | os.PathLike | None = 
     recording = Path(recording)
     png = recording.with_suffix(".png") if png is None else Path(png)
     with Recording(recording) as rec:
-        frame_t, _ = rec.frames()
+        frame_t, frames = rec.frames()
         if len(frame_t) == 0:
             raise ValueError(f"{recording}: no APS frames to preview")
         steer_t, steer = rec.signal("steering_wheel_angle")
         speed_t, speed = rec.signal("vehicle_speed")
         wanted = np.abs(np.arange(len(frame_t)) - at * (len(frame_t) - 1))
         moving = np.interp(frame_t, speed_t, speed) > MOVING_KMH
-        t = int(frame_t[np.argmin(np.where(moving, wanted, wanted + len(frame_t)))])
-        _, image = rec.frames(t, t + 1)
+        chosen = int(np.argmin(np.where(moving, wanted, wanted + len(frame_t))))
+        t, image = int(frame_t[chosen]), frames[chosen : chosen + 1]
         events = rec.events(t - HISTOGRAM_US, t)
     histogram = np.zeros((HEIGHT, WIDTH))
     np.add.at(histogram, (events["y"], events["x"]), np.where(events["p"] > 0, 1.0, -1.0))
