@@ -13,6 +13,7 @@ class FakeSampleSet:
     images: np.ndarray  # (n, C, H, W) float32 in [0, 1]
     labels_norm: np.ndarray
     scale_deg: float
+    mirror: float = 0.0
 
     def __post_init__(self) -> None:
         n = len(self.images)
@@ -34,6 +35,19 @@ class FakeSampleSet:
         return self.images[np.clip(index, 0, None)]
 
 
+@dataclass
+class ScaleNormalizer:
+    """Degrees <-> [-1, 1] by one scale, as ``LabelNormalizer`` does with a zero mean."""
+
+    scale_deg: float
+
+    def normalize(self, deg: np.ndarray) -> np.ndarray:
+        return np.clip(np.asarray(deg) / self.scale_deg, -1, 1).astype(np.float32)
+
+    def denormalize(self, norm: np.ndarray) -> np.ndarray:
+        return np.asarray(norm) * self.scale_deg
+
+
 class FakePreparedData:
     """Images whose label is a smooth function of their content, so a model can learn it."""
 
@@ -48,6 +62,7 @@ class FakePreparedData:
             half = size[1] // 2
             label = images[..., :half].mean(axis=(1, 2, 3)) - images[..., half:].mean(axis=(1, 2, 3))
             self.splits[name] = FakeSampleSet(images, np.clip(label * 20, -1, 1).astype(np.float32), scale_deg)
+        self.normalizer = ScaleNormalizer(scale_deg)
         self.info = {"fake": True, "n_train": len(self.splits["train"])}
         self.label_stats = {"scale_deg": scale_deg}
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from evsteer.data.ddd17 import EVENT_DTYPE
-from evsteer.data.events import event_histograms, linear_index
+from evsteer.data.events import event_histograms, linear_index, scale_counts
 
 
 def events_of(rows) -> np.ndarray:
@@ -103,3 +103,17 @@ def test_events_off_the_sensor_raise_instead_of_landing_elsewhere(field, value):
     ev[field][1] = value
     with pytest.raises(ValueError, match="outside the 346 x 260 sensor"):
         event_histograms(ev, np.array([0, 10]))
+
+
+def test_scale_counts_linear_and_log():
+    counts = np.array([0, 1, 9, 20, 500], np.uint16).reshape(1, 1, 1, 5).repeat(2, axis=1)
+    clip = np.array([9.0, 20.0])
+    linear = scale_counts(counts, clip)
+    np.testing.assert_allclose(linear[0, 0, 0], [0, 1 / 9, 1, 1, 1])
+    np.testing.assert_allclose(linear[0, 1, 0], [0, 1 / 20, 9 / 20, 1, 1])
+    logged = scale_counts(counts, clip, "log")
+    np.testing.assert_allclose(logged[0, 0, 0], np.log1p([0, 1, 9, 9, 9]) / np.log1p(9), rtol=1e-6)
+    assert logged.dtype == np.float32 and np.all(logged >= linear)  # log lifts the weak counts
+    with pytest.raises(ValueError, match="event scaling must be one of linear, log"):
+        scale_counts(counts, clip, "sqrt")
+

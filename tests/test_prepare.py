@@ -132,3 +132,30 @@ def test_subset_selects_recordings(dataset):
     data = prepare(compose_cfg(manifest, cache, "subset=night"))
     assert data.info["subsets"] == ["night"] and len(data.info["cache_files"]) == 1
     assert set(data.split("train").recording) == {0}
+
+
+def test_log_event_scaling_and_mirror_fit_symmetric_labels(dataset, events_data):
+    manifest, cache = dataset
+    data = prepare(compose_cfg(manifest, cache, "preparation.event_scaling=log", "preparation.augment.mirror=0.5"))
+    train = data.split("train")
+    assert train.mirror == 0.5 and data.split("val").mirror == 0.0 and data.split("test").mirror == 0.0
+    assert data.label_stats["mean_deg"] == pytest.approx(0.0, abs=1e-9)  # fitted on the angles and their negation
+    assert data.label_stats["std_deg"] == pytest.approx(np.sqrt(np.mean(train.labels_deg.astype(np.float64) ** 2)), rel=1e-5)
+    clip = np.array(data.info["event_clip"])
+    assert data.info["event_clip"] == events_data.info["event_clip"]
+    linear = events_data.split("train").inputs(np.arange(4))
+    logged = train.inputs(np.arange(4))
+    np.testing.assert_allclose(logged, np.log1p(linear * clip[None, :, None, None]) / np.log1p(clip)[None, :, None, None], rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("override, message", [
+    ("preparation.event_scaling=sqrt", "event_scaling must be one of linear, log"),
+    ("preparation.augment.mirror=1.5", "augment.mirror must be a probability"),
+])
+def test_bad_scaling_or_mirror_is_named(dataset, override, message):
+    from evsteer.data.prepare import PreparationError
+
+    manifest, cache = dataset
+    with pytest.raises(PreparationError, match=message):
+        prepare(compose_cfg(manifest, cache, override))
+

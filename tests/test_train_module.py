@@ -66,6 +66,49 @@ def test_sample_batches_serve_frames_and_sequences():
     np.testing.assert_array_equal(sequences[0, 0].numpy(), train.images[3])
 
 
+def test_mirrored_samples_are_flipped_with_negated_normalised_labels():
+    data = FakePreparedData(channels=2)
+    train = data.split("train")
+    batches = SampleBatches(train, normalize=data.normalizer.normalize)
+    plain = batches[[4, 2, 9]]
+    mixed = batches[([4, 2, 9], [True, False, True])]  # flags follow their indices through the sort
+    assert mixed["index"].tolist() == [2, 4, 9]
+    np.testing.assert_array_equal(mixed["x"][0].numpy(), plain["x"][0].numpy())
+    np.testing.assert_array_equal(mixed["x"][1].numpy(), plain["x"][1].numpy()[..., ::-1])
+    np.testing.assert_array_equal(mixed["x"][2].numpy(), plain["x"][2].numpy()[..., ::-1])
+    np.testing.assert_allclose(mixed["y_deg"].numpy(), plain["y_deg"].numpy() * [1, -1, -1])
+    np.testing.assert_allclose(mixed["y"].numpy(), data.normalizer.normalize(mixed["y_deg"].numpy()))
+    sequences = SampleBatches(train, sequence_length=3, normalize=data.normalizer.normalize)[([6], [True])]["x"]
+    np.testing.assert_array_equal(sequences[0, -1].numpy(), train.images[6][..., ::-1])
+    with pytest.raises(ValueError, match="normalize"):
+        SampleBatches(train)[([1], [True])]
+
+
+def test_epoch_batches_draw_mirror_flags_from_the_epoch_key():
+    sampler = EpochBatches(1000, 100, shuffle=True, seed=3, mirror=0.5)
+    first = list(sampler)
+    assert all(isinstance(b, tuple) and len(b[0]) == len(b[1]) for b in first)
+    share = np.mean([f for _, flags in first for f in flags])
+    assert 0.4 < share < 0.6
+    assert list(EpochBatches(1000, 100, shuffle=True, seed=3, mirror=0.5)) == first
+    sampler.set_epoch(1)
+    assert [b[1] for b in sampler] != [b[1] for b in first]
+    assert not any(f for _, flags in EpochBatches(50, 10, shuffle=True, mirror=1e-9) for f in flags)
+    assert all(isinstance(b, list) for b in EpochBatches(10, 4, shuffle=True, mirror=0.0))
+
+
+def test_datamodule_mirrors_training_batches_only():
+    data = FakePreparedData(channels=1)
+    data.split("train").mirror = 1.0
+    datamodule = SteeringDataModule(data, batch_size=8, seed=0)
+    batch = next(iter(datamodule.train_dataloader()))
+    train = data.split("train")
+    np.testing.assert_array_equal(batch["x"].numpy(), train.images[batch["index"].numpy()][..., ::-1])
+    np.testing.assert_allclose(batch["y_deg"].numpy(), -train.labels_deg[batch["index"].numpy()], rtol=1e-6)
+    val = next(iter(datamodule.val_dataloader()))
+    np.testing.assert_array_equal(val["x"].numpy(), data.split("val").images[val["index"].numpy()])
+
+
 def fit(data, net, sequence_length=None, epochs=2):
     pl.seed_everything(0, workers=True)
     module = SteeringRegressor(net(), MSELoss(), lambda p: torch.optim.Adam(p, lr=1e-3), data.denormalize,

@@ -20,8 +20,11 @@ filters:
     min_speed_kmh: null
     small_angle_deg: null
     small_angle_keep: 1.0
+augment:                       # training only; not in the paper
+  mirror: 0.0                  # probability that a training sample is served left-right mirrored, angle negated
 trim_sigma: 3                  # labels trimmed at mean +- 3 std of the training labels, then mapped onto [-1, 1]
 event_percentile: 99.98        # open: per-polarity clip at this percentile of the non-zero training counts
+event_scaling: linear          # open: linear = clipped count / clip; log = log(1 + count) / log(1 + clip)
 frame_full_scale: 65535        # frames scaled by full scale (uint16 APS)
 diff_scaling: linear           # open: linear = 0.5 + 0.5 (I_t - I_t-1) / full scale; log = the released code's
 seed: 0                        # validation choice and small-angle subsampling

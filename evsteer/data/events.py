@@ -68,3 +68,19 @@ def event_histograms(events: np.ndarray, t_edges: np.ndarray, height: int = 260,
             np.minimum(counts, COUNT_MAX, out=counts)
         flat[k] = counts
     return out
+
+
+EVENT_SCALINGS = ("linear", "log")
+
+
+def scale_counts(counts: np.ndarray, clip: np.ndarray, scaling: str = "linear") -> np.ndarray:
+    """float32 counts (n, 2, H, W) in [0, 1]: clipped per polarity at ``clip`` (2,), then divided by it
+    (``linear``, the paper) or mapped by log(1 + c) / log(1 + clip) (``log``), which keeps the sparse events of
+    thin edges visible beside the dense ones of high-contrast objects."""
+    if scaling not in EVENT_SCALINGS:
+        raise ValueError(f"event scaling must be one of {', '.join(EVENT_SCALINGS)}, got '{scaling}'")
+    clip = np.asarray(clip, np.float32).reshape(1, 2, 1, 1)
+    clipped = np.minimum(np.asarray(counts, np.float32), clip)
+    if scaling == "log":
+        return np.log1p(clipped) / np.log1p(clip)
+    return clipped / clip

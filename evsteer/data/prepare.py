@@ -26,7 +26,7 @@ from tqdm import tqdm
 
 from evsteer.data.ddd17 import Recording, RecordingError
 from evsteer.data.ddd17.caer import HEIGHT, WIDTH
-from evsteer.data.events import event_histograms
+from evsteer.data.events import EVENT_SCALINGS, event_histograms, scale_counts
 from evsteer.data.frames import area_resize, crop, latest_distinct_pairs, sum_resize, to_uint16
 from evsteer.data.labels import window_labels
 from evsteer.data.manifest import ManifestEntry, read_manifest, select_subset
@@ -84,11 +84,19 @@ class Protocol:
     frame_full_scale: float
     diff_scaling: str
     seed: int
+    event_scaling: str = "linear"
+    mirror: float = 0.0  # probability that a training sample is served left-right mirrored
 
 
 def _positive(value, what: str) -> float:
     if value is None or float(value) <= 0:
         raise PreparationError(f"{what} must be > 0, got {value}")
+    return float(value)
+
+
+def _probability(value, what: str) -> float:
+    if value is None or not 0.0 <= float(value) <= 1.0:
+        raise PreparationError(f"{what} must be a probability in [0, 1], got {value}")
     return float(value)
 
 
@@ -117,6 +125,8 @@ def settings_from_config(cfg: DictConfig) -> tuple[RecordingSpec, Protocol]:
         raise PreparationError(f"preparation.output_size {list(size)} must be 2 positive sizes within the {in_h} x {in_w} crop")
     if prep.diff_scaling not in ("linear", "log"):
         raise PreparationError(f"preparation.diff_scaling must be 'linear' or 'log', got '{prep.diff_scaling}'")
+    if prep.event_scaling not in EVENT_SCALINGS:
+        raise PreparationError(f"preparation.event_scaling must be one of {', '.join(EVENT_SCALINGS)}, got '{prep.event_scaling}'")
     spec = RecordingSpec(
         source=SOURCE_OF_MODALITY[mod.name],
         window_us=window_us,
@@ -142,6 +152,8 @@ def settings_from_config(cfg: DictConfig) -> tuple[RecordingSpec, Protocol]:
         frame_full_scale=_positive(prep.frame_full_scale, "preparation.frame_full_scale"),
         diff_scaling=str(prep.diff_scaling),
         seed=int(prep.seed),
+        event_scaling=str(prep.event_scaling),
+        mirror=_probability(prep.augment.mirror, "preparation.augment.mirror"),
     )
     return spec, protocol
 
@@ -317,14 +329,15 @@ class InputStore:
     """
 
     def __init__(self, files: list[Path], modality: str, frame_index: list[np.ndarray] | None,
-                 first_window: np.ndarray, event_clip: np.ndarray | None, frame_full_scale: float, diff_scaling: str):
+                 first_window: np.ndarray, event_clip: np.ndarray | None, frame_full_scale: float, diff_scaling: str,
+                 event_scaling: str = "linear"):
         self.files = [str(f) for f in files]
         self.modality = modality
         self.frame_index = frame_index
         self.first_window = first_window
         self.event_clip = event_clip
         self.frame_full_scale = float(frame_full_scale)
-        self.diff_scaling = diff_scaling
+        self.diff_scaling, self.event_scaling = diff_scaling, event_scaling
         self._forget()
 
     def _forget(self) -> None:
@@ -385,9 +398,7 @@ class InputStore:
         recording = np.asarray(recording, np.intp)
         window = np.asarray(window, np.intp)
         if self.modality == "events":
-            counts = self._rows(recording, window).astype(np.float32)
-            clip = self.event_clip.astype(np.float32).reshape(1, 2, 1, 1)
-            return np.minimum(counts, clip) / clip
+            return scale_counts(self._rows(recording, window), self.event_clip, self.event_scaling)
         pairs = np.stack([self.frame_index[r][w] for r, w in zip(recording, window)]) if len(window) else np.zeros((0, 2), np.intp)
         if self.modality == "grayscale":
             return (self._rows(recording, pairs[:, 0]).astype(np.float32) / self.frame_full_scale)[:, None]
@@ -416,6 +427,7 @@ class SampleSet:
     sequence: np.ndarray
     window: np.ndarray
     store: InputStore = field(repr=False)
+    mirror: float = 0.0  # probability that a sample is served mirrored (``mirror_drive``); training only
 
     def __len__(self) -> int:
         return len(self.labels_deg)
@@ -594,7 +606,10 @@ def assemble(caches: list[Path], spec: RecordingSpec, protocol: Protocol) -> Pre
         selected[name] = idx[rule.keep(c["labels_deg"][idx], c["speed_kmh"][idx], rng)]
     if len(selected["train"]) == 0:
         raise PreparationError(f"no training samples left after the split and filters ({len(caches)} recording(s))")
-    normalizer = LabelNormalizer.fit(c["labels_deg"][selected["train"]].astype(np.float64), protocol.trim_sigma)
+    train_deg = c["labels_deg"][selected["train"]].astype(np.float64)
+    if protocol.mirror > 0:  # mirrored samples carry the negated angles: fit on the distribution actually served
+        train_deg = np.concatenate([train_deg, -train_deg])
+    normalizer = LabelNormalizer.fit(train_deg, protocol.trim_sigma)
 
     event_clip = None
     if protocol.modality == "events":
@@ -602,7 +617,7 @@ def assemble(caches: list[Path], spec: RecordingSpec, protocol: Protocol) -> Pre
         per_recording = [c["window"][train[c["recording"][train] == r]] for r in range(len(caches))]
         event_clip = _event_clip(caches, per_recording, protocol.event_percentile)
     store = InputStore(caches, protocol.modality, frame_index or None, np.array(first_window, np.intp), event_clip,
-                       protocol.frame_full_scale, protocol.diff_scaling)
+                       protocol.frame_full_scale, protocol.diff_scaling, protocol.event_scaling)
     splits = {}
     for name, idx in selected.items():
         labels = c["labels_deg"][idx].astype(np.float32)
@@ -610,6 +625,7 @@ def assemble(caches: list[Path], spec: RecordingSpec, protocol: Protocol) -> Pre
             name=name, labels_deg=labels, labels_norm=normalizer.normalize(labels),
             speed_kmh=c["speed_kmh"][idx].astype(np.float32), t_us=c["t_us"][idx].astype(np.int64),
             recording=c["recording"][idx], sequence=c["sequence"][idx], window=c["window"][idx], store=store,
+            mirror=protocol.mirror if name == "train" else 0.0,
         )
     channels = CHANNELS_OF_MODALITY[protocol.modality]
     info = {

@@ -3,7 +3,7 @@ so that the sample cache is read batch-wise, in an order fixed by (seed, epoch) 
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import numpy as np
@@ -11,41 +11,59 @@ import pytorch_lightning as pl
 import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
 
+from evsteer.data.augment import mirror_drive
+
 
 class SampleBatches(Dataset):
-    """A ``SampleSet`` whose items are batches: ``dataset[[i, j, ...]]`` -> dict of tensors ``x`` (inputs, or
-    sequences of ``sequence_length`` windows ending at each sample), ``y`` (normalised label), ``y_deg``, ``index``."""
+    """A ``SampleSet`` whose items are batches: ``dataset[[i, j, ...]]`` or ``dataset[(indices, mirrored)]`` -> dict
+    of tensors ``x`` (inputs, or sequences of ``sequence_length`` windows ending at each sample), ``y`` (normalised
+    label), ``y_deg``, ``index``; the samples flagged in ``mirrored`` are served as ``mirror_drive`` makes them,
+    their labels normalised by ``normalize``."""
 
-    def __init__(self, samples: Any, sequence_length: int | None = None) -> None:
-        self.samples, self.sequence_length = samples, sequence_length
+    def __init__(self, samples: Any, sequence_length: int | None = None,
+                 normalize: Callable[[np.ndarray], np.ndarray] | None = None) -> None:
+        self.samples, self.sequence_length, self.normalize = samples, sequence_length, normalize
         self.labels_norm = np.asarray(samples.labels_norm, dtype=np.float32)
         self.labels_deg = np.asarray(samples.labels_deg, dtype=np.float32)
 
     def __len__(self) -> int:
         return len(self.samples)
 
-    def __getitem__(self, indices: list[int]) -> dict[str, torch.Tensor]:
-        index = np.sort(np.asarray(indices, dtype=np.int64))
+    def __getitem__(self, item: list[int] | tuple[list[int], list[bool]]) -> dict[str, torch.Tensor]:
+        indices, mirrored = item if isinstance(item, tuple) else (item, None)
+        order = np.argsort(np.asarray(indices, dtype=np.int64), kind="stable")
+        index = np.asarray(indices, dtype=np.int64)[order]
         if self.sequence_length:
             x = self.samples.context(index, self.sequence_length)
         else:
             x = self.samples.inputs(index)
+        y, y_deg = self.labels_norm[index], self.labels_deg[index]
+        if mirrored is not None:
+            flip = np.asarray(mirrored, dtype=bool)[order]
+            if flip.any():
+                if self.normalize is None:
+                    raise ValueError("mirrored samples need the label normalisation (normalize=...)")
+                x[flip], flipped_deg = mirror_drive(x[flip], y_deg[flip])
+                y_deg = y_deg.copy()
+                y_deg[flip] = flipped_deg
+                y = np.asarray(self.normalize(y_deg), dtype=np.float32)
         return {
             "x": torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32)),
-            "y": torch.from_numpy(self.labels_norm[index]),
-            "y_deg": torch.from_numpy(self.labels_deg[index]),
+            "y": torch.from_numpy(np.asarray(y, dtype=np.float32)),
+            "y_deg": torch.from_numpy(np.asarray(y_deg, dtype=np.float32)),
             "index": torch.from_numpy(index),
         }
 
 
 class EpochBatches(Sampler[list[int]]):
     """Index batches of ``n`` samples: a permutation drawn from (seed, epoch) when ``shuffle``, else in order.
-    Lightning calls ``set_epoch``, so an epoch's order does not depend on what ran before it."""
+    Lightning calls ``set_epoch``, so an epoch's order does not depend on what ran before it. With ``mirror`` > 0
+    each batch comes as (indices, mirrored flags), each flag set with that probability, drawn from the same key."""
 
     def __init__(self, n: int, batch_size: int, shuffle: bool, seed: int = 0, drop_last: bool = False,
-                 per_epoch: bool = True) -> None:
+                 per_epoch: bool = True, mirror: float = 0.0) -> None:
         self.n, self.batch_size, self.shuffle, self.seed, self.drop_last = n, batch_size, shuffle, seed, drop_last
-        self.per_epoch = per_epoch
+        self.per_epoch, self.mirror = per_epoch, mirror
         self.epoch = 0
 
     def set_epoch(self, epoch: int) -> None:
@@ -54,11 +72,14 @@ class EpochBatches(Sampler[list[int]]):
     def __len__(self) -> int:
         return self.n // self.batch_size if self.drop_last else -(-self.n // self.batch_size)
 
-    def __iter__(self) -> Iterator[list[int]]:
+    def __iter__(self) -> Iterator[list[int] | tuple[list[int], list[bool]]]:
         key = [self.seed, self.epoch] if self.per_epoch else [self.seed]
-        order = np.random.default_rng(key).permutation(self.n) if self.shuffle else np.arange(self.n)
+        rng = np.random.default_rng(key)
+        order = rng.permutation(self.n) if self.shuffle else np.arange(self.n)
+        mirrored = rng.random(self.n) < self.mirror
         for start in range(0, len(self) * self.batch_size, self.batch_size):
-            yield order[start:start + self.batch_size].tolist()
+            batch = order[start:start + self.batch_size].tolist()
+            yield (batch, mirrored[start:start + self.batch_size].tolist()) if self.mirror > 0 else batch
 
 
 class SteeringDataModule(pl.LightningDataModule):
@@ -83,9 +104,10 @@ class SteeringDataModule(pl.LightningDataModule):
         if len(samples) == 0:
             raise ValueError(f"the {split} split has no samples (see the preparation config and the dataset)")
         return DataLoader(
-            SampleBatches(samples, self.sequence_length),
+            SampleBatches(samples, self.sequence_length, normalize=self.data.normalizer.normalize),
             batch_size=None,
-            sampler=EpochBatches(len(samples), batch_size, shuffle, self.seed, per_epoch=per_epoch),
+            sampler=EpochBatches(len(samples), batch_size, shuffle, self.seed, per_epoch=per_epoch,
+                                 mirror=samples.mirror),
             num_workers=self.num_workers,
             persistent_workers=self.num_workers > 0,
         )
