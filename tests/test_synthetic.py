@@ -9,9 +9,9 @@ from evsteer.data.ddd17 import Recording
 from evsteer.data.synthetic import generate_recording, load_condition
 from evsteer.data.synthetic.aps import window_weights
 from evsteer.data.synthetic.dvs import DvsSensor, log_response
-from evsteer.data.synthetic.render import HEIGHT, WIDTH
+from evsteer.data.synthetic.render import HEIGHT, WIDTH, shift_rows
 from evsteer.data.synthetic.road import make_road
-from evsteer.data.synthetic.vehicle import DriverParams, drive
+from evsteer.data.synthetic.vehicle import DriverParams, body_pitch, drive
 
 FULL_SCALE = 1023 << 6  # 10-bit code left-aligned in uint16
 
@@ -184,6 +184,35 @@ def test_urban_drive_stops_fully():
     assert traj.v[near].min() * 3.6 < 1.0
     standing = traj.v * 3.6 < 20
     assert standing.mean() > 0.03 and (traj.v * 3.6 > 30).mean() > 0.3
+
+
+def test_body_pitch_has_the_configured_spread_and_none_standing_still():
+    t = np.arange(0, 400, 0.01)
+    v = np.where(t < 200, 50 / 3.6, 0.0)
+    pitch = body_pitch(t, v, np.random.default_rng(0), std_deg=0.25, hz=1.5)
+    moving, standing = pitch[2_000:20_000], pitch[25_000:]
+    assert moving.std() == pytest.approx(0.25, rel=0.15)
+    assert np.abs(standing).max() < 0.01  # decayed after the stop, nothing drives it
+    spectrum = np.abs(np.fft.rfft(moving - moving.mean()))
+    freq = np.fft.rfftfreq(len(moving), 0.01)
+    assert 1.0 < freq[np.argmax(spectrum)] < 2.0  # the body's pitch mode
+    assert not body_pitch(t, v, np.random.default_rng(0), std_deg=0.0, hz=1.5).any()
+
+
+def test_pitch_shifts_the_image_by_whole_and_fractional_rows():
+    image = np.arange(HEIGHT, dtype=np.float32)[:, None].repeat(4, axis=1)
+    np.testing.assert_array_equal(shift_rows(image, 0.0), image)
+    down = shift_rows(image, 2.0)
+    np.testing.assert_array_equal(down[2:], image[:-2])
+    np.testing.assert_array_equal(down[:2], image[:1].repeat(2, axis=0))  # the edge row repeats
+    np.testing.assert_allclose(shift_rows(image, -0.25)[10], image[10] + 0.25)
+
+
+def test_pitching_camera_makes_events_on_the_lane_markings(tmp_path_factory):
+    shaken, _, _, _ = record(tmp_path_factory, "day", 1.5, seed=2, speed_kmh=60, scenes=["highway"])
+    still, _, _, _ = record(tmp_path_factory, {"base": "day", "scene": {"pitch_std_deg": 0.0}}, 1.5, seed=2,
+                            speed_kmh=60, scenes=["highway"])
+    assert len(shaken) > 1.05 * len(still)
 
 
 def test_exposure_window_average_is_exact_for_linear_irradiance():

@@ -5,6 +5,8 @@ scene:
   scenes: [urban, rural, highway]  # scene types a recording may drive through (urban has traffic-light stops)
   texture: 1.0      # contrast of asphalt/verge texture (1 = typical worn asphalt, 0 = flat grey)
   lane_width: 3.5   # m
+  pitch_std_deg: 0.25  # camera pitch from the suspension on road unevenness, std at 50 km/h (grows as sqrt(speed))
+  pitch_hz: 1.5     # the body's pitch mode
 light:
   ambient: 1.0      # diffuse irradiance on the ground and on objects
   sky: 1.2          # sky radiance at the horizon (falls to half toward the zenith)

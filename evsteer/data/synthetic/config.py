@@ -24,7 +24,7 @@ from evsteer.paths import CONF_DIR
 
 CONDITION_DIR = CONF_DIR / "synth" / "condition"
 PRESET_DIR = CONF_DIR / "synth" / "preset"
-GENERATOR_VERSION = 1  # bump when the generator's output for a given config changes
+GENERATOR_VERSION = 2  # bump when the generator's output for a given config changes
 
 
 @dataclass
@@ -32,6 +32,8 @@ class SceneParams:
     scenes: list[str] = MISSING
     texture: float = MISSING
     lane_width: float = MISSING
+    pitch_std_deg: float = MISSING
+    pitch_hz: float = MISSING
 
 
 @dataclass

@@ -23,7 +23,7 @@ from evsteer.data.synthetic.dvs import DvsSensor
 from evsteer.data.synthetic.render import HEIGHT, WIDTH, Renderer
 from evsteer.data.synthetic.road import SCENE_TYPES, check_scenes, make_road
 from evsteer.data.synthetic.signals import vehicle_signals
-from evsteer.data.synthetic.vehicle import drive
+from evsteer.data.synthetic.vehicle import body_pitch, drive
 
 UNIX_START = 1_490_000_000  # recording of seed s starts at this + 1000 s (Unix seconds)
 MAX_SEED = 1_000_000
@@ -81,18 +81,19 @@ def generate_recording(
     if path.is_dir():
         path = path / recording_name(int(seed))
     rng = np.random.default_rng([int(seed), 0x5EED])
-    rngs = rng.spawn(6)
+    rngs = rng.spawn(7)
     order = rngs[0].permutation(len(scene_types))
     chosen = [scene_types[i] for i in order[: max(1, min(len(order), math.ceil(seconds / 60)))]]
     v_mean = np.mean([SCENE_TYPES[s][0] for s in chosen]) / 3.6 if speed_kmh is None else speed_kmh / 3.6
     road = make_road(v_mean * seconds * 1.1 + Z_MARGIN, chosen, rngs[1], cond.scene.lane_width, cond.light.lamp_spacing)
     traj = drive(road, seconds, rngs[2], speed_kmh=speed_kmh)
+    pitch = body_pitch(traj.t, traj.v, rngs[6], cond.scene.pitch_std_deg, cond.scene.pitch_hz)
     renderer = Renderer(road, cond.light, rngs[3], texture=cond.scene.texture if texture is None else texture)
 
     device_start = int(rngs[0].integers(5_000_000, 500_000_000))
     unix_us = (UNIX_START + 1000 * int(seed)) * 1_000_000
     clock = ClockModel(offset_us=unix_us - device_start)
-    events, frames, frame_times = _simulate(cond, renderer, traj, seconds, device_start, rngs[4], rngs[5],
+    events, frames, frame_times = _simulate(cond, renderer, traj, pitch, seconds, device_start, rngs[4], rngs[5],
                                             (render_hz_min, render_hz_per_mps, render_hz_max),
                                             tqdm(total=round(seconds, 1), unit="s", desc=path.name, position=position,
                                                  leave=False, disable=not progress, bar_format=BAR))
@@ -106,14 +107,15 @@ def generate_recording(
     return path
 
 
-def _simulate(cond, renderer: Renderer, traj, seconds: float, device_start: int, aps_rng, dvs_rng, render_rate, bar):
+def _simulate(cond, renderer: Renderer, traj, pitch: np.ndarray, seconds: float, device_start: int, aps_rng, dvs_rng, render_rate, bar):
     """Run renderer, DVS and APS over the drive; returns (event chunks, frames, (N, 4) frame times)."""
     hz_min, hz_per_mps, hz_max = render_rate
     end_us = int(round(seconds * 1e6))
 
     def render(t_us: int) -> np.ndarray:
         s = traj.at(t_us * 1e-6)
-        return renderer.render(float(s["x"]), float(s["y"]), float(s["psi"]), float(s["station"]))
+        return renderer.render(float(s["x"]), float(s["y"]), float(s["psi"]), float(s["station"]),
+                               float(np.interp(t_us * 1e-6, traj.t, pitch)))
 
     image = render(0)
     dvs = DvsSensor(cond.dvs, dvs_rng, image, device_start)

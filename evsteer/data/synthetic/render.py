@@ -87,6 +87,16 @@ def _level(footprint: np.ndarray) -> np.ndarray:
     return np.clip(np.floor(np.log2(np.maximum(footprint, 1e-9) / TEX_CELL) + 0.5), 0, TEX_LEVELS - 1).astype(np.int64)
 
 
+def shift_rows(image: np.ndarray, rows: float) -> np.ndarray:
+    """``image`` moved down by ``rows`` (fractional, linear interpolation; the edge rows repeat): a small pitch of
+    the camera, which turns all rays by the same angle, moves the whole image by ``fx tan(angle)`` rows."""
+    source = np.clip(np.arange(image.shape[0]) - rows, 0, image.shape[0] - 1)
+    low = np.floor(source).astype(np.intp)
+    high = np.minimum(low + 1, image.shape[0] - 1)
+    frac = (source - low).astype(np.float32)[:, None]
+    return image[low] * (1 - frac) + image[high] * frac
+
+
 class Renderer:
     """Renders irradiance images (float32, HEIGHT x WIDTH) of one road under one light."""
 
@@ -209,8 +219,9 @@ class Renderer:
         centre[beyond] += 1e4  # the road has turned out of sight: plain verge
         return centre, np.interp(z, f, road.s[idx]), np.interp(z, f, rel)
 
-    def render(self, x: float, y: float, psi: float, station: float) -> np.ndarray:
-        """Irradiance image for the car at world pose (x, y, psi) nearest to road arc length ``station``."""
+    def render(self, x: float, y: float, psi: float, station: float, pitch_deg: float = 0.0) -> np.ndarray:
+        """Irradiance image for the car at world pose (x, y, psi) nearest to road arc length ``station``, the body
+        pitched ``pitch_deg`` (nose up) from rest by the suspension."""
         light, road = self.light, self.road
         centre, along, cos_rel = self._road_ahead(x, y, psi, station)
         r = (self.xz - centre.astype(np.float32)[:, None]) * cos_rel.astype(np.float32)[:, None]  # + = right of centre
@@ -256,7 +267,7 @@ class Renderer:
         self._paint_objects(image, x, y, psi)
         if sprite is not None:
             image += self.glare_sprite[:, sprite]
-        return image
+        return shift_rows(image, self.fx * np.tan(np.radians(pitch_deg))) if pitch_deg else image
 
     def _paint_objects(self, image: np.ndarray, x: float, y: float, psi: float) -> None:
         road, light, fx = self.road, self.light, self.fx

@@ -113,3 +113,25 @@ def drive(road: Road, seconds: float, rng: np.random.Generator, params: DriverPa
         psi += v / params.wheelbase * np.tan(delta) * dt
     t, x, y, psi, v, a, d, s = out
     return Trajectory(t=t, x=x, y=y, psi=psi, v=v, accel=a, delta=d, station=s, steering_ratio=params.steering_ratio)
+
+
+def body_pitch(t: np.ndarray, v: np.ndarray, rng: np.random.Generator, std_deg: float, hz: float,
+               damping: float = 0.3, ref_mps: float = 50 / 3.6) -> np.ndarray:
+    """Pitch of the car body (deg, nose up) at times ``t``: the suspension's pitch mode (a damped oscillator at
+    ``hz``) driven by road unevenness, with a standard deviation of ``std_deg`` at ``ref_mps`` that grows with the
+    square root of the speed (none standing still). The camera pitches with the body, so every horizontal edge,
+    lane markings and road borders included, keeps making events, as on real roads."""
+    if std_deg <= 0 or len(t) < 2:
+        return np.zeros(len(t))
+    dt = float(t[1] - t[0])
+    w = 2 * np.pi * hz
+    drive = rng.standard_normal(len(t)) * np.sqrt(np.maximum(v, 0.0) / ref_mps)
+    angle, rate = 0.0, 0.0
+    out = np.empty(len(t))
+    for i, force in enumerate(drive):  # semi-implicit Euler, stable for w dt << 1
+        rate += (-2 * damping * w * rate - w * w * angle) * dt + force * np.sqrt(dt)
+        angle += rate * dt
+        out[i] = angle
+    # stationary std of this oscillator for unit white noise: 1 / (2 sqrt(damping w^3))
+    return out * std_deg * 2 * np.sqrt(damping * w**3)
+
