@@ -67,12 +67,13 @@ class SteeringResNet(nn.Module):
         hidden: int,
         input_shape: tuple[int, int, int],
         imagenet_state: dict[str, torch.Tensor] | None = None,
+        zero_init_residual: bool = False,
     ) -> None:
         super().__init__()
         if arch not in ARCHS:
             raise ValueError(f"unknown ResNet '{arch}' (choose from {', '.join(ARCHS)})")
         in_channels = input_shape[0]
-        net = getattr(torchvision.models, arch)(weights=None)
+        net = getattr(torchvision.models, arch)(weights=None, zero_init_residual=zero_init_residual)
         width = net.fc.in_features
         net.conv1 = nn.Conv2d(in_channels, 64, kernel_size=7, stride=2, padding=3, bias=False)
         net.fc = nn.Identity()
