@@ -52,6 +52,15 @@ def test_resnet_head_matches_the_paper():
         assert net.features.conv1.in_channels == 2
 
 
+@pytest.mark.parametrize("arch, last_bn", [("resnet18", "bn2"), ("resnet50", "bn3")])
+def test_zero_init_residual_starts_every_block_as_identity(arch, last_bn):
+    zero = SteeringResNet(arch, 8, (2, 32, 32), zero_init_residual=True)
+    plain = SteeringResNet(arch, 8, (2, 32, 32))
+    blocks = [m for m in zero.features.modules() if hasattr(m, last_bn)]
+    assert blocks and all(not getattr(b, last_bn).weight.any() for b in blocks)
+    assert all(getattr(b, last_bn).weight.all() for b in plain.features.modules() if hasattr(b, last_bn))
+
+
 def test_pilotnet_layers_and_small_input_error():
     net = PilotNet((1, 66, 200))
     convs = [m for m in net.features if isinstance(m, torch.nn.Conv2d)]
