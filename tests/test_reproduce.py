@@ -2,10 +2,17 @@
 
 from __future__ import annotations
 
+import os
+import signal
 import subprocess
 import sys
+import threading
+import time
 
+import pytest
 from mlflow.tracking import MlflowClient
+
+from evsteer.cli.reproduce import Interrupted, run_child
 
 
 def reproduce(root, *overrides):
@@ -49,3 +56,23 @@ def test_a_table_cell_without_imagenet_weights_is_recorded_as_unavailable(tmp_pa
     assert run.info.status == "FINISHED" and run.data.tags["unavailable"] == "ImageNet weights unavailable"
     assert run.data.tags["row"] == "resnet50_imagenet" and not run.data.metrics
     assert not (tmp_path / "data").exists()  # nothing was generated or trained
+
+
+def test_an_interrupted_reproduce_stops_its_sweep_process(tmp_path):
+    pid_file = tmp_path / "child.pid"
+    child = f"import os, time; open({str(pid_file)!r}, 'w').write(str(os.getpid())); time.sleep(60)"
+    def terminate_when_started():
+        while not pid_file.exists() or not pid_file.read_text():
+            time.sleep(0.05)
+        os.kill(os.getpid(), signal.SIGTERM)
+    before = signal.getsignal(signal.SIGTERM)
+    threading.Thread(target=terminate_when_started, daemon=True).start()
+    start = time.monotonic()
+    with pytest.raises(Interrupted, match="SIGTERM"):
+        run_child([sys.executable, "-c", child], dict(os.environ))
+    assert time.monotonic() - start < 30
+    with pytest.raises(ProcessLookupError):
+        os.kill(int(pid_file.read_text()), 0)  # the child is gone (and reaped)
+    assert signal.getsignal(signal.SIGTERM) is before  # the handler is only there while the child runs
+    assert run_child([sys.executable, "-c", "raise SystemExit(3)"], dict(os.environ)) == 3
+

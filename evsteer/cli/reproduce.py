@@ -14,6 +14,7 @@ from __future__ import annotations
 import datetime as dt
 import os
 import shlex
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -39,6 +40,32 @@ def seed_override(value: str) -> str:
     return "seed=" + ",".join(s.strip() for s in seeds)
 
 
+class Interrupted(Exception):
+    """This process was asked to stop (SIGTERM, e.g. from ``timeout`` or a batch scheduler)."""
+
+
+def run_child(command: list[str], env: dict[str, str]) -> int:
+    """Run ``command`` and return its exit code; if this process is interrupted meanwhile (Ctrl-C or SIGTERM) the
+    child is stopped too before the interruption propagates, so no training is left running unowned."""
+    def stop(signum, frame):
+        raise Interrupted(signal.Signals(signum).name)
+
+    child = subprocess.Popen(command, env=env)
+    previous = signal.signal(signal.SIGTERM, stop)
+    try:
+        return child.wait()
+    except (Interrupted, KeyboardInterrupt):
+        child.terminate()
+        try:
+            child.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            child.kill()
+            child.wait()
+        raise
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def store_and_results(table: str, overrides: list[str]) -> tuple[str, Path, Path]:
     """Tracking URI, results folder and project root of the sweep, as the train config composed with the
     non-sweep overrides says."""
@@ -57,7 +84,7 @@ def reproduce(table: str, overrides: list[str], command: str) -> int:
             *overrides]
     print(f"evsteer-reproduce: sweep {sweep_id}: evsteer-train {shlex.join(args)}", flush=True)
     env = {**os.environ, "EVSTEER_COMMAND": command}
-    code = subprocess.call([sys.executable, "-m", "evsteer.training.train", *args], env=env)
+    code = run_child([sys.executable, "-m", "evsteer.training.train", *args], env)
     if code != 0:
         print(f"evsteer-reproduce: the sweep of {table} failed (exit {code}); finished cells are kept, re-run the "
               f"same command to resume", file=sys.stderr)
@@ -81,7 +108,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"evsteer-reproduce: {exc}", file=sys.stderr)
         return 2
     command = "evsteer-reproduce " + shlex.join(argv)
-    codes = [reproduce(t, overrides, command) for t in (TABLES if argv[0] == "all" else argv[:1])]
+    try:
+        codes = [reproduce(t, overrides, command) for t in (TABLES if argv[0] == "all" else argv[:1])]
+    except (Interrupted, KeyboardInterrupt):
+        print("evsteer-reproduce: interrupted; the sweep was stopped, finished cells are kept, re-run the same "
+              "command to resume", file=sys.stderr)
+        return 130
     return max(codes)
 
 
