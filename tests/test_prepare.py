@@ -159,3 +159,19 @@ def test_bad_scaling_or_mirror_is_named(dataset, override, message):
     with pytest.raises(PreparationError, match=message):
         prepare(compose_cfg(manifest, cache, override))
 
+
+def test_guard_band_keeps_labels_inside_their_own_sequence(dataset, events_data):
+    manifest, cache = dataset
+    data = prepare(compose_cfg(manifest, cache, "preparation.split.guard_s=0.5"))
+    cycle_ms = 6000  # the helpers' 4 s train / 2 s test
+    for name in ("train", "val", "test"):
+        guarded, plain = data.split(name), events_data.split(name)
+        assert 0 < len(guarded) < len(plain)
+        label_phase = ((guarded.t_us + 333_333 - HOST_ZERO) // 1000) % cycle_ms  # where each label is taken
+        if name == "test":
+            assert np.all(label_phase >= 4000)
+        else:
+            assert np.all(label_phase < 4000)
+    with pytest.raises(Exception, match="guard_s must be >= 0"):
+        prepare(compose_cfg(manifest, cache, "preparation.split.guard_s=-1"))
+

@@ -7,7 +7,7 @@ import pytest
 
 from evsteer.data.labels import interpolate_signal, window_labels
 from evsteer.data.prepare import HIST_BINS, _percentile_from_hist
-from evsteer.data.split import LabelNormalizer, SampleFilter, alternating_sequences, choose_validation
+from evsteer.data.split import LabelNormalizer, SampleFilter, alternating_sequences, choose_validation, near_boundary
 
 
 def test_steering_label_is_interpolated_one_third_second_ahead():
@@ -36,6 +36,19 @@ def test_alternating_sequences_40_20():
     seq, train = alternating_sequences(starts, 5, 40 * s, 20 * s)
     assert train.tolist() == [True, True, False, False, True, False, True]
     assert seq.tolist() == [0, 0, 1, 1, 2, 3, 4]
+
+
+def test_guard_marks_windows_near_a_sequence_boundary():
+    s, ms = 1_000_000, 1000
+    starts = np.arange(0, 120 * s, 50 * ms) + 7  # 50 ms windows of a 120 s recording cut at 40, 60 and 100 s
+    near = near_boundary(starts, starts + 50 * ms, 7, 40 * s, 20 * s, 400 * ms)
+    expected = set()
+    for cut in (40 * s, 60 * s, 100 * s):  # 8 windows on each side of each cut are within 400 ms of it
+        expected |= {cut + k * 50 * ms + 7 for k in range(-8, 8)}
+    assert set(starts[near].tolist()) == expected
+    assert not near_boundary(starts, starts + 50 * ms, 7, 40 * s, 20 * s, 0).any()
+    with pytest.raises(ValueError, match="guard"):
+        near_boundary(starts, starts + 50 * ms, 7, 40 * s, 20 * s, -1)
 
 
 def test_validation_takes_whole_training_sequences_seeded():

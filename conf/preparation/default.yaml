@@ -10,6 +10,8 @@ signals:
 split:
   train_s: 40                  # alternating 40 s train / 20 s test sequences per recording
   test_s: 20
+  guard_s: 0                   # open: drop windows within this many seconds of a train/test boundary, so that no
+                               # label (1/3 s ahead) or CNN-LSTM context reaches across it; 0 = the paper
   val_fraction: 0.1            # open: share of the training sequences (whole sequences) used for validation
 filters:
   train:                       # training only

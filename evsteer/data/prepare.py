@@ -30,7 +30,7 @@ from evsteer.data.events import EVENT_SCALINGS, event_histograms, scale_counts
 from evsteer.data.frames import area_resize, crop, latest_distinct_pairs, sum_resize, to_uint16
 from evsteer.data.labels import window_labels
 from evsteer.data.manifest import ManifestEntry, read_manifest, select_subset
-from evsteer.data.split import LabelNormalizer, SampleFilter, alternating_sequences, choose_validation
+from evsteer.data.split import LabelNormalizer, SampleFilter, alternating_sequences, choose_validation, near_boundary
 
 CACHE_VERSION = 1
 HIST_BINS = 256  # per-window histogram of count values 0..254, last bin = 255 and above (for the percentile clip)
@@ -76,6 +76,7 @@ class Protocol:
     modality: str
     train_us: int
     test_us: int
+    guard_us: int
     val_fraction: float
     train_filter: SampleFilter
     eval_filter: SampleFilter
@@ -92,6 +93,12 @@ def _positive(value, what: str) -> float:
     if value is None or float(value) <= 0:
         raise PreparationError(f"{what} must be > 0, got {value}")
     return float(value)
+
+
+def _guard_us(value) -> int:
+    if value is None or float(value) < 0:
+        raise PreparationError(f"preparation.split.guard_s must be >= 0 seconds, got {value}")
+    return int(round(float(value) * 1e6))
 
 
 def _probability(value, what: str) -> float:
@@ -144,6 +151,7 @@ def settings_from_config(cfg: DictConfig) -> tuple[RecordingSpec, Protocol]:
         modality=str(mod.name),
         train_us=int(_positive(prep.split.train_s, "preparation.split.train_s") * 1e6),
         test_us=int(_positive(prep.split.test_s, "preparation.split.test_s") * 1e6),
+        guard_us=_guard_us(prep.split.guard_s),
         val_fraction=float(prep.split.val_fraction),
         train_filter=_filter(prep.filters.train),
         eval_filter=_filter(prep.filters.eval),
@@ -579,7 +587,9 @@ def assemble(caches: list[Path], spec: RecordingSpec, protocol: Protocol) -> Pre
                 raise PreparationError(f"{f.attrs['recording']}: no window has the {protocol.modality} input")
             first_window.append(int(np.argmax(has_input)))
             usable &= has_input
-            local_seq, is_train = alternating_sequences(t_start, int(f.attrs["t_origin_us"]), protocol.train_us, protocol.test_us)
+            t_origin = int(f.attrs["t_origin_us"])
+            local_seq, is_train = alternating_sequences(t_start, t_origin, protocol.train_us, protocol.test_us)
+            usable &= ~near_boundary(t_start, t_end, t_origin, protocol.train_us, protocol.test_us, protocol.guard_us)
             columns["labels_deg"].append(f["steering_deg"][:])
             columns["speed_kmh"].append(f["speed_kmh"][:])
         columns["t_us"].append(t_end)

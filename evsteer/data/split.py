@@ -22,6 +22,23 @@ def alternating_sequences(t_start: np.ndarray, t_origin: int, train_us: int, tes
     return 2 * cycle + (~is_train), is_train
 
 
+def near_boundary(t_start: np.ndarray, t_end: np.ndarray, t_origin: int, train_us: int, test_us: int,
+                  guard_us: int) -> np.ndarray:
+    """Windows that come within ``guard_us`` of another sequence (as cut by ``alternating_sequences``): their
+    label (taken after the window end) or a recurrent model's context (before its start) could reach across a
+    train/test boundary. All False when ``guard_us`` is 0."""
+    if guard_us < 0:
+        raise ValueError(f"guard must be >= 0, got {guard_us} µs")
+    t_start, t_end = np.asarray(t_start, np.int64), np.asarray(t_end, np.int64)
+    if guard_us == 0 or len(t_start) == 0:
+        return np.zeros(len(t_start), bool)
+    own, _ = alternating_sequences(t_start, t_origin, train_us, test_us)
+    # the recording's own start and end are no boundaries: nothing lies beyond them
+    before, _ = alternating_sequences(np.maximum(t_start - guard_us, t_start.min()), t_origin, train_us, test_us)
+    after, _ = alternating_sequences(np.minimum(t_end - 1 + guard_us, t_end.max() - 1), t_origin, train_us, test_us)
+    return (before != own) | (after != own)
+
+
 def choose_validation(train_sequences: np.ndarray, fraction: float, rng: np.random.Generator) -> np.ndarray:
     """A random ``fraction`` of the given (unique) training sequence ids, at least one when fraction > 0 and
     at least two sequences exist, so that training keeps at least one."""
