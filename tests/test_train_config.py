@@ -99,6 +99,9 @@ def test_tags_name_and_hash():
         "subset": "night", "modality": "diff", "window_ms": "50", "model": "resnet18", "init": "random",
         "preset": "cpu", "seed": "3"}
     assert run_name(tags) == "resnet18-random-diff50ms-night-cpu-seed3"
+    fallback = {**tags, "init": "imagenet", "init_effective": "random (ImageNet weights unavailable)"}
+    assert run_name(fallback) == "resnet18-imagenet-fallback-random-diff50ms-night-cpu-seed3"
+    assert run_name({**tags, "init": "imagenet", "init_effective": "imagenet"}).startswith("resnet18-imagenet-diff")
     assert "table" not in tags
     same = compose_train(["model=resnet18", "subset=night", "modality=diff", "seed=3", "paths.output_dir=/tmp/b",
                           "data.num_workers=2", "logger.tracking_uri=http://elsewhere:5000"])

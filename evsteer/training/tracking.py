@@ -151,8 +151,12 @@ def record_unavailable(client: MlflowClient, experiment_id: str, tags: Mapping[s
 
 
 def run_name(tags: Mapping[str, str]) -> str:
-    """Readable run name from the composed choices, e.g. ``resnet50-random-events50ms-day_sun-cpu-seed0``."""
-    return (f"{tags['model']}-{tags['init']}-{tags['modality']}{tags['window_ms']}ms-{tags['subset']}-"
+    """Readable run name from the composed choices, e.g. ``resnet50-random-events50ms-day_sun-cpu-seed0``; a run
+    whose ImageNet weights were unavailable and that fell back to random init says so (``imagenet-fallback-random``)."""
+    init = tags["init"]
+    if tags.get("init_effective", "").startswith("random") and init != "random":
+        init = f"{init}-fallback-random"
+    return (f"{tags['model']}-{init}-{tags['modality']}{tags['window_ms']}ms-{tags['subset']}-"
             f"{tags['preset']}-seed{tags['seed']}")
 
 
