@@ -1,6 +1,6 @@
 # @package _global_
-# A meaningful run on a 2-core CPU in about 3-4 minutes for ResNet50 (~1.5 for ResNet18, less for the baselines),
-# so that a paper table (5-6 runs) finishes in <= 30 min: the full frame down-sampled to 64 x 86, 5 epochs of at
+# A run on a 2-core CPU in about 1.5 minutes for ResNet50 (40 s for ResNet18, less for the baselines; idle cores),
+# so that a paper table (5-6 runs) finishes in 3-7 min per seed: the full frame down-sampled to 64 x 86, 5 epochs of at
 # most 20 steps (3200 training samples), validation on at most 5 batches, the whole test split, and a higher
 # learning rate than the released code's to make up for the few steps.
 preset: cpu
