@@ -116,4 +116,3 @@ def test_scale_counts_linear_and_log():
     assert logged.dtype == np.float32 and np.all(logged >= linear)  # log lifts the weak counts
     with pytest.raises(ValueError, match="event scaling must be one of linear, log"):
         scale_counts(counts, clip, "sqrt")
-

@@ -174,4 +174,3 @@ def test_guard_band_keeps_labels_inside_their_own_sequence(dataset, events_data)
             assert np.all(label_phase < 4000)
     with pytest.raises(Exception, match="guard_s must be >= 0"):
         prepare(compose_cfg(manifest, cache, "preparation.split.guard_s=-1"))
-

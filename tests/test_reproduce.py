@@ -75,4 +75,3 @@ def test_an_interrupted_reproduce_stops_its_sweep_process(tmp_path):
         os.kill(int(pid_file.read_text()), 0)  # the child is gone (and reaped)
     assert signal.getsignal(signal.SIGTERM) is before  # the handler is only there while the child runs
     assert run_child([sys.executable, "-c", "raise SystemExit(3)"], dict(os.environ)) == 3
-

@@ -43,9 +43,7 @@ class SampleBatches(Dataset):
             if flip.any():
                 if self.normalize is None:
                     raise ValueError("mirrored samples need the label normalisation (normalize=...)")
-                x[flip], flipped_deg = mirror_drive(x[flip], y_deg[flip])
-                y_deg = y_deg.copy()
-                y_deg[flip] = flipped_deg
+                x[flip], y_deg[flip] = mirror_drive(x[flip], y_deg[flip])  # y_deg: a copy (fancy indexing)
                 y = np.asarray(self.normalize(y_deg), dtype=np.float32)
         return {
             "x": torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32)),

@@ -134,4 +134,3 @@ def body_pitch(t: np.ndarray, v: np.ndarray, rng: np.random.Generator, std_deg: 
         out[i] = angle
     # stationary std of this oscillator for unit white noise: 1 / (2 sqrt(damping w^3))
     return out * std_deg * 2 * np.sqrt(damping * w**3)
-
