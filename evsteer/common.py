@@ -1,0 +1,97 @@
+"""Mechanics every layer shares: the sensor geometry, one ``n_jobs`` rule with a parallel map, atomic writes and
+stable hashes. It imports nothing else of the package, so any module may use it."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import multiprocessing
+import os
+import secrets
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any, TypeVar
+
+from tqdm import tqdm
+
+SENSOR_HEIGHT = 260  # DAVIS346: pixel rows ...
+SENSOR_WIDTH = 346  # ... and columns, for APS frames and DVS events alike
+
+Job = TypeVar("Job")
+Result = TypeVar("Result")
+
+
+def resolve_n_jobs(value: int | str, what: str = "n_jobs") -> int:
+    """Worker processes for ``value``: a positive count as given, -1 for all cores (``os.cpu_count()``)."""
+    try:
+        n = int(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{what} must be a whole number (>= 1, or -1 for all cores), got {value!r}") from None
+    if n == -1:
+        return os.cpu_count() or 1
+    if n < 1:
+        raise ValueError(f"{what} must be >= 1, or -1 for all cores, got {value!r}")
+    return n
+
+
+def parallel_map(
+    fn: Callable[[Job], Result], jobs: Sequence[Job], n_jobs: int | str = 1, desc: str = "", unit: str = "job"
+) -> list[Result]:
+    """``[fn(job) for job in jobs]`` in up to ``n_jobs`` spawned processes (-1: all cores), with a progress bar.
+
+    Spawned, not forked, so that no HDF5 handle or thread state of the caller is shared with a worker. The results
+    come in the order of ``jobs``; the first failure cancels the jobs not yet started and is raised.
+    """
+    n_jobs = min(resolve_n_jobs(n_jobs), max(len(jobs), 1))
+    with tqdm(total=len(jobs), desc=desc, unit=unit) as bar:
+        if n_jobs == 1:
+            results = []
+            for job in jobs:
+                results.append(fn(job))
+                bar.update()
+            return results
+        pool = ProcessPoolExecutor(n_jobs, mp_context=multiprocessing.get_context("spawn"))
+        try:
+            futures = [pool.submit(fn, job) for job in jobs]
+            for future in as_completed(futures):
+                future.result()
+                bar.update()
+        except BaseException:
+            pool.shutdown(wait=True, cancel_futures=True)
+            raise
+        pool.shutdown(wait=True)
+        return [future.result() for future in futures]
+
+
+def temporary_path(path: str | os.PathLike) -> Path:
+    """A hidden name beside ``path``, unique to this process and call, ending like ``path`` (so that writers that
+    go by the suffix still work), e.g. ``.rec1.1234-9f2c.tmp.hdf5`` for ``rec1.hdf5``."""
+    path = Path(path)
+    return path.with_name(f".{path.stem}.{os.getpid()}-{secrets.token_hex(4)}.tmp{path.suffix}")
+
+
+@contextmanager
+def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
+    """Yield a temporary path to write ``path`` under; it is renamed to ``path`` when the block ends without an
+    error, and removed otherwise, so that a reader never sees a partly written file under the final name."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = temporary_path(path)
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def stable_hash(material: Any) -> str:
+    """16 hex digits of the SHA-256 of ``material`` as canonical JSON (sorted keys; non-JSON values as ``str``):
+    equal for equal content, whatever the key order or the process."""
+    return hashlib.sha256(json.dumps(material, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def leftover_temporaries(folder: str | os.PathLike, pattern: str = "*") -> Iterable[Path]:
+    """Temporary files that ``atomic_path`` left in ``folder`` (a killed process cannot remove its own)."""
+    return Path(folder).glob(f".{pattern}.tmp*")
