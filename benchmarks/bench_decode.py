@@ -5,7 +5,8 @@
 Writes a recording (default 60 s at ~1 M events/s) to a temporary folder, then prints events per second of
 ``Recording.events()`` (HDF5 reading included) next to a straightforward per-packet decoder (one h5py read and one
 NumPy decode per row), their ratio, the time to read only the rows, and the peak memory of iterating the recording
-in one-second windows against reading it whole (peak resident set of a fresh process). Targets: >= 50 M events/s on one core, >= 4x the per-packet decoder.
+in one-second windows against reading it whole (peak resident set of a fresh process).
+Targets: >= 50 M events/s on one core, >= 4x the per-packet decoder.
 """
 
 from __future__ import annotations
@@ -21,9 +22,8 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from evsteer.data.ddd17 import EVENT_DTYPE, Recording, write_recording
-from evsteer.data.ddd17 import caer
-from evsteer.data.ddd17.reader import _fresh_events
+from evsteer.data.ddd17 import EVENT_DTYPE, Recording, caer, write_recording
+from evsteer.data.ddd17.recording import _fresh_events
 
 
 def synthetic_events(seconds: float, rate: float, seed: int = 0) -> list[np.ndarray]:
@@ -94,7 +94,12 @@ def output_floor(n: int) -> float:
     out = _fresh_events(n)
     for a in range(0, n, 1 << 17):
         part = out[a : a + (1 << 17)]
-        part["t"], part["x"], part["y"], part["p"] = t[a : a + (1 << 17)], x[a : a + (1 << 17)], x[a : a + (1 << 17)], p[a : a + (1 << 17)]
+        part["t"], part["x"], part["y"], part["p"] = (
+            t[a : a + (1 << 17)],
+            x[a : a + (1 << 17)],
+            x[a : a + (1 << 17)],
+            p[a : a + (1 << 17)],
+        )
     return time.perf_counter() - start
 
 

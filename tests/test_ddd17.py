@@ -6,10 +6,9 @@ import h5py
 import numpy as np
 import pytest
 
-from evsteer.data.ddd17 import ClockModel, Recording, RecordingError, robust_clock_fit, write_recording
-from evsteer.data.ddd17 import caer
+from evsteer.data.ddd17 import ClockModel, Recording, RecordingError, caer, robust_clock_fit, write_recording
+from evsteer.data.ddd17.caer import ALLOC_ROWS, CHUNK_ROWS, EVENT_DTYPE, HEIGHT, WIDTH
 from evsteer.data.ddd17.example import write_example_recording
-from evsteer.data.ddd17.writer import ALLOC_ROWS, CHUNK_ROWS, EVENT_DTYPE
 
 WRAP = 1 << 31
 CLOCK = ClockModel(offset_us=1_499_000_000_000_000, drift_ppm=40.0, latency_us=1_000, jitter_us=800)
@@ -26,7 +25,7 @@ def wrapped(tmp_path, make_events):
     ev = make_events(300_000, t0, 3.0)
     frame_end = np.arange(t0 + 40_000, t0 + 3_000_000, 40_000)
     times = np.stack([frame_end - 40_000, frame_end, frame_end - 20_000, frame_end], axis=1)
-    images = np.random.default_rng(1).integers(0, 65_535, (len(frame_end), 260, 346)).astype(np.uint16)
+    images = np.random.default_rng(1).integers(0, 65_535, (len(frame_end), HEIGHT, WIDTH)).astype(np.uint16)
     sig_t = CLOCK.to_host(np.arange(t0, t0 + 3_000_000, 100_000))
     signals = {"steering_wheel_angle": (sig_t, np.linspace(-90, 90, len(sig_t))),
                "vehicle_speed": (sig_t, np.linspace(0, 60, len(sig_t)))}
@@ -116,10 +115,11 @@ def test_invalid_and_out_of_sensor_events_are_skipped_and_counted(tmp_path, make
     path = write_recording(tmp_path / "rec.hdf5", with_valid)
     with Recording(path) as rec:
         got = rec.events()
-        keep = (with_valid["valid"] == 1) & (with_valid["x"] < 346)
+        keep = (with_valid["valid"] == 1) & (with_valid["x"] < WIDTH)
         np.testing.assert_array_equal(got["x"], with_valid["x"][keep])
         assert rec.diagnostics.invalid_events == 1_000
-        assert rec.diagnostics.out_of_bounds_events == int(((with_valid["valid"] == 1) & (with_valid["x"] >= 346)).sum())
+        outside = (with_valid["valid"] == 1) & (with_valid["x"] >= WIDTH)
+        assert rec.diagnostics.out_of_bounds_events == int(outside.sum())
 
 
 def _overwrite_row(path, row: int, header: np.ndarray | None = None, payload: np.ndarray | None = None):
@@ -207,7 +207,7 @@ def test_unknown_signal_lists_the_signals_present(wrapped):
 
 
 def test_recording_without_polarity_events(tmp_path):
-    frames = np.zeros((3, 260, 346), np.uint16)
+    frames = np.zeros((3, HEIGHT, WIDTH), np.uint16)
     path = write_recording(tmp_path / "frames_only.hdf5", np.zeros(0, EVENT_DTYPE), frames=frames,
                            frame_times=np.array([10_000, 60_000, 110_000]))
     with Recording(path) as rec:
@@ -222,7 +222,7 @@ def test_frames_then_events_count_each_row_once(tmp_path, make_events):
     for name in EVENT_DTYPE.names:
         valid[name] = ev[name]
     valid["valid"] = np.arange(len(ev)) % 4 != 0
-    path = write_recording(tmp_path / "rec.hdf5", valid, frames=np.zeros((5, 260, 346), np.uint16),
+    path = write_recording(tmp_path / "rec.hdf5", valid, frames=np.zeros((5, HEIGHT, WIDTH), np.uint16),
                            frame_times=np.arange(1, 6) * 150_000, packet_events=1000)
     with Recording(path) as rec:
         rec.frames()

@@ -6,8 +6,8 @@ import argparse
 import json
 import sys
 
+from evsteer.data.ddd17 import Recording, RecordingError
 from evsteer.data.ddd17.example import write_example_recording
-from evsteer.data.ddd17.reader import Recording, RecordingError
 from evsteer.data.ddd17.summary import summarize_recording
 
 

@@ -1,13 +1,18 @@
-"""Raw DDD17/DDD20 recordings: reader, writer and the cAER packet layout."""
+"""Raw DDD17/DDD20 recordings: ``caer`` byte layout, ``decode`` rows to events and frames with diagnostics,
+``clock`` device <-> host time, ``recording`` the reading API, ``writer`` the recorder; ``summary``, ``example`` on top.
+"""
 
-from evsteer.data.ddd17.reader import ClockFit, Diagnostics, Recording, RecordingError, robust_clock_fit
-from evsteer.data.ddd17.writer import EVENT_DTYPE, ClockModel, write_recording
+from evsteer.data.ddd17.caer import EVENT_DTYPE
+from evsteer.data.ddd17.clock import ClockFit, ClockModel, robust_clock_fit
+from evsteer.data.ddd17.decode import Diagnostics
+from evsteer.data.ddd17.recording import Recording, RecordingError
+from evsteer.data.ddd17.writer import write_recording
 
 __all__ = [
+    "EVENT_DTYPE",
     "ClockFit",
     "ClockModel",
     "Diagnostics",
-    "EVENT_DTYPE",
     "Recording",
     "RecordingError",
     "robust_clock_fit",

@@ -1,15 +1,22 @@
-"""cAER packet layout of the DAVIS346 stream as stored in raw DDD17/DDD20 recordings.
+"""The byte layout of raw DDD17/DDD20 recordings: cAER packets of the DAVIS346 stream and the HDF5 row blocks.
 
-One row of ``dvs/data`` is ``[host µs as ASCII digits, 28-byte header, payload]``. This module holds the byte
-layout only (constants, dtypes, encoders); decoding whole blocks of rows lives in the reader.
+One row of ``dvs/data`` is ``[host µs as ASCII digits, 28-byte header, payload]``. This module holds the layout only
+(constants, dtypes, encoders); decoding whole blocks of rows lives in ``decode``.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-WIDTH = 346
-HEIGHT = 260
+from evsteer.common import SENSOR_HEIGHT, SENSOR_WIDTH
+
+WIDTH = SENSOR_WIDTH
+HEIGHT = SENSOR_HEIGHT
+
+ALLOC_ROWS = 2048  # every dataset starts at this many rows and grows by as many, hence a zero tail ...
+CHUNK_ROWS = 128  # ... and is chunked in blocks of this many rows
+
+EVENT_DTYPE = np.dtype([("t", "<i8"), ("x", "<u2"), ("y", "<u2"), ("p", "u1")])  # a decoded polarity event
 
 HEADER_DTYPE = np.dtype(
     [
@@ -53,7 +60,9 @@ def encode_header(
     return header.view(np.uint8)
 
 
-def polarity_words(x: np.ndarray, y: np.ndarray, p: np.ndarray, t: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
+def polarity_words(
+    x: np.ndarray, y: np.ndarray, p: np.ndarray, t: np.ndarray, valid: np.ndarray | None = None
+) -> np.ndarray:
     """(N, 2) uint32 ``[data, ts]`` words of polarity events; ``t`` is the full device time (low 31 bits kept)."""
     valid_bit = np.ones(len(x), np.uint32) if valid is None else np.asarray(valid, np.uint32) & 1
     data = (
@@ -68,7 +77,9 @@ def polarity_words(x: np.ndarray, y: np.ndarray, p: np.ndarray, t: np.ndarray, v
     return words
 
 
-def frame_payload(image: np.ndarray, ts_start_frame: int, ts_end_frame: int, ts_start_exposure: int, ts_end_exposure: int) -> np.ndarray:
+def frame_payload(
+    image: np.ndarray, ts_start_frame: int, ts_end_frame: int, ts_start_exposure: int, ts_end_exposure: int
+) -> np.ndarray:
     """Payload of one full-sensor frame event (36-byte header, then uint16 pixels row-major)."""
     if image.shape != (HEIGHT, WIDTH) or image.dtype != np.uint16:
         raise ValueError(f"frame must be uint16 {(HEIGHT, WIDTH)}, got {image.dtype} {image.shape}")

@@ -11,7 +11,9 @@ from pathlib import Path
 import numpy as np
 
 from evsteer.data.ddd17 import caer
-from evsteer.data.ddd17.writer import EVENT_DTYPE, ClockModel, write_recording
+from evsteer.data.ddd17.caer import EVENT_DTYPE
+from evsteer.data.ddd17.clock import ClockModel
+from evsteer.data.ddd17.writer import write_recording
 
 
 def example_events(seconds: float, rate_hz: float, t_start_us: int, rng: np.random.Generator) -> np.ndarray:
@@ -41,7 +43,11 @@ def example_frames(seconds: float, fps: float, t_start_us: int) -> tuple[np.ndar
 
 
 def write_example_recording(
-    path: str | os.PathLike, seconds: float = 4.0, rate_hz: float = 200_000, fps: float = 20.0, seed: int = 0,
+    path: str | os.PathLike,
+    seconds: float = 4.0,
+    rate_hz: float = 200_000,
+    fps: float = 20.0,
+    seed: int = 0,
     clock: ClockModel = ClockModel(drift_ppm=20.0),
 ) -> Path:
     """Write the example: events, frames, steering_wheel_angle (±30 deg sine, 10 Hz) and vehicle_speed (km/h)."""
@@ -55,6 +61,11 @@ def write_example_recording(
         "vehicle_speed": (clock.to_host(signal_device), 40.0 + 10.0 * np.cos(2 * np.pi * phase / 4.0)),
     }
     return write_recording(
-        path, example_events(seconds, rate_hz, t_start, rng), frames=images, frame_times=times,
-        signals=signals, clock=clock, seed=seed,
+        path,
+        example_events(seconds, rate_hz, t_start, rng),
+        frames=images,
+        frame_times=times,
+        signals=signals,
+        clock=clock,
+        seed=seed,
     )

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from evsteer.data.ddd17.reader import Recording
+from evsteer.data.ddd17.recording import Recording
 
 RATE_BIN_US = 1_000_000
 
@@ -33,7 +33,7 @@ def summarize_recording(rec: Recording) -> dict:
         st, sv = rec.signal(name)
         span = (st[-1] - st[0]) / 1e6 if len(st) > 1 else 0.0
         signals[name] = {
-            "samples": int(len(st)),
+            "samples": len(st),
             "min": float(np.nanmin(sv)) if len(sv) else None,
             "max": float(np.nanmax(sv)) if len(sv) else None,
             "rate_hz": (len(st) - 1) / span if span > 0 else None,
@@ -54,7 +54,7 @@ def summarize_recording(rec: Recording) -> dict:
             "peak_rate_ev_s": max(rate_bins.values()) if duration_s >= 1 else None,
         },
         "frames": {
-            "count": int(len(ft)),
+            "count": len(ft),
             "rate_hz": (len(ft) - 1) / ((ft[-1] - ft[0]) / 1e6) if len(ft) > 1 and ft[-1] > ft[0] else None,
         },
         "signals": signals,

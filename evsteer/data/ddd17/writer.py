@@ -8,43 +8,23 @@ from __future__ import annotations
 
 import os
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass
 from pathlib import Path
 
 import h5py
 import numpy as np
 
 from evsteer.data.ddd17 import caer
-
-ALLOC_ROWS = 2048
-CHUNK_ROWS = 128
-
-EVENT_DTYPE = np.dtype([("t", "<i8"), ("x", "<u2"), ("y", "<u2"), ("p", "u1")])
-
-
-@dataclass(frozen=True)
-class ClockModel:
-    """How the host clock sees the device clock: host = offset + device * (1 + drift), plus arrival latency.
-
-    ``latency_us`` is the mean delay from a packet's last timestamp to its arrival on the host and
-    ``jitter_us`` the spread of that delay (uniform), as USB transfers give.
-    """
-
-    offset_us: int = 1_500_000_000_000_000
-    drift_ppm: float = 0.0
-    latency_us: int = 1_000
-    jitter_us: int = 800
-
-    def to_host(self, device_us: np.ndarray | int) -> np.ndarray:
-        device = np.asarray(device_us, np.int64)
-        return self.offset_us + device + np.rint(device * (self.drift_ppm * 1e-6)).astype(np.int64)
+from evsteer.data.ddd17.caer import ALLOC_ROWS, CHUNK_ROWS
+from evsteer.data.ddd17.clock import ClockModel
 
 
 def _ascii_us(host_us: int) -> np.ndarray:
     return np.frombuffer(str(int(host_us)).encode("ascii"), np.uint8)
 
 
-def _polarity_packets(events: np.ndarray, packet_events: int, packet_us: int) -> list[tuple[int, np.ndarray, np.ndarray]]:
+def _polarity_packets(
+    events: np.ndarray, packet_events: int, packet_us: int
+) -> list[tuple[int, np.ndarray, np.ndarray]]:
     """Cut time-sorted events into packets: at most ``packet_events`` events, ``packet_us`` long, one overflow epoch.
 
     Returns ``(last device time, header, payload)`` per packet.
@@ -138,7 +118,9 @@ def _write_signal(group: h5py.Group, host_us: np.ndarray, values: np.ndarray) ->
     if host_us.shape != values.shape or host_us.ndim != 1:
         raise ValueError(f"signal {group.name}: times and values must be 1-D of one length")
     n = len(host_us)
-    data = group.create_dataset("data", (_allocated(n), 2), maxshape=(None, 2), chunks=(CHUNK_ROWS, 2), dtype=np.float64)
+    data = group.create_dataset(
+        "data", (_allocated(n), 2), maxshape=(None, 2), chunks=(CHUNK_ROWS, 2), dtype=np.float64
+    )
     stamps = group.create_dataset("timestamp", (_allocated(n),), maxshape=(None,), chunks=(CHUNK_ROWS,), dtype=np.int64)
     data[:n] = np.stack([host_us.astype(np.float64), values], axis=1)
     stamps[:n] = host_us
@@ -161,8 +143,9 @@ def write_recording(
 
     ``events``: structured array(s) with ``t`` (device µs, int64, sorted; may exceed 2^31, wraps are written),
     ``x``, ``y``, ``p`` and optionally ``valid`` (0 writes the event with its valid bit cleared); an iterable of such
-    chunks is packed chunk by chunk. ``frames``: uint16 (N, 260, 346) with ``frame_times`` (N,) end-of-frame device µs
-    or (N, 4) ``[start frame, end frame, start exposure, end exposure]``. ``signals``: name -> (host µs, values).
+    chunks is packed chunk by chunk. ``frames``: uint16 (N, HEIGHT, WIDTH) with ``frame_times`` (N,) end-of-frame
+    device µs or (N, 4) ``[start frame, end frame, start exposure, end exposure]``. ``signals``: name -> (host µs,
+    values).
     Packets arrive on the host ``clock`` after their last timestamp; ``seed`` drives the arrival jitter and IMU noise.
     The file is written in place: callers that need atomicity write to a temporary name and rename.
     """

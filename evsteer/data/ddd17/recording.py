@@ -1,0 +1,258 @@
+"""Read raw DDD17/DDD20 recordings lazily onto one timeline: host microseconds since the Unix epoch.
+
+``Recording`` opens and checks the file, reads rows of ``dvs/data`` in chunk-aligned slices for ``decode`` and maps
+device timestamps onto the host clock by a robust linear fit of packet arrival time against the packet's last
+device timestamp.
+"""
+
+from __future__ import annotations
+
+import mmap
+import os
+from collections import Counter
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Self
+
+import h5py
+import numpy as np
+
+from evsteer.data.ddd17 import caer
+from evsteer.data.ddd17.caer import CHUNK_ROWS, EVENT_DTYPE
+from evsteer.data.ddd17.clock import ClockFit, robust_clock_fit
+from evsteer.data.ddd17.decode import Diagnostics, PacketDecoder
+
+FIT_SAMPLES = 1024  # rows sampled over the recording for the clock fit ...
+FIT_RUN = 8  # ... in runs of this many consecutive rows
+WINDOW_MARGIN_US = 50_000  # extra arrival time read before a window, on top of the fit's residuals
+
+
+def _fresh_events(n: int) -> np.ndarray:
+    """An uninitialised event array; large ones in anonymous pages that NumPy does not advise for huge pages.
+
+    Measured on our 2-core VMs for a 130 MB result: allocating and filling costs ~0.25 s in anonymous pages against
+    ~0.7 s with ``np.empty`` (huge-page compaction on first touch), a third of the whole decode time.
+    """
+    size = n * EVENT_DTYPE.itemsize
+    if size < 1 << 22:
+        return np.empty(n, EVENT_DTYPE)
+    return np.frombuffer(mmap.mmap(-1, size), EVENT_DTYPE)
+
+
+class RecordingError(ValueError):
+    """A raw recording that cannot be read as asked; the message names the file and the problem."""
+
+
+class Recording:
+    """A raw DDD17/DDD20 recording opened for reading; use as a context manager.
+
+    ``strict=True`` raises on the first damaged packet instead of skipping and counting it.
+    """
+
+    def __init__(self, path: str | os.PathLike, strict: bool = False):
+        self.path = Path(path)
+        self.strict = strict
+        self._file = self._open()
+        try:
+            self._index_rows()
+        except Exception:
+            self._file.close()
+            raise
+        self._clock: ClockFit | None = None
+        self._diag = Diagnostics(rows=self._n_rows, tail_rows=self._tail_rows)
+        self._decoder = PacketDecoder(self._dvs_data, self._row_host, self._diag, strict, self._error)
+
+    # ---------------------------------------------------------------- opening
+    def _error(self, problem: str) -> RecordingError:
+        return RecordingError(f"{self.path}: {problem}")
+
+    def _open(self) -> h5py.File:
+        if not self.path.is_file():
+            raise self._error("no such file")
+        if self.path.stat().st_size == 0:
+            raise self._error("empty file (0 bytes)")
+        try:
+            f = h5py.File(self.path, "r")
+        except OSError as exc:
+            raise self._error(f"not an HDF5 file, or truncated ({exc})") from None
+        try:
+            if "dvs" not in f or not isinstance(f["dvs"], h5py.Group):
+                raise self._error(f"no 'dvs' group (groups present: {sorted(f.keys()) or 'none'})")
+            for name in ("data", "timestamp"):
+                if name not in f["dvs"]:
+                    raise self._error(f"'dvs/{name}' is missing")
+            data = f["dvs/data"]
+            if data.ndim != 2 or data.shape[1] != 3 or h5py.check_vlen_dtype(data.dtype) is None:
+                raise self._error(f"'dvs/data' is {data.dtype} {data.shape}, expected vlen uint8 (N, 3)")
+        except RecordingError:
+            f.close()
+            raise
+        return f
+
+    def _index_rows(self) -> None:
+        try:
+            stamps = self._file["dvs/timestamp"][:].astype(np.int64)
+        except OSError as exc:
+            raise self._error(f"cannot read 'dvs/timestamp' ({exc}); the file is probably truncated") from None
+        real = np.flatnonzero(stamps > 0)
+        if len(real) == 0:
+            raise self._error("'dvs' holds no packets (all rows are the zero tail)")
+        self._n_rows = int(real[-1]) + 1
+        self._tail_rows = len(stamps) - self._n_rows
+        self._row_host = stamps[: self._n_rows]
+        self._dvs_data = self._file["dvs/data"]
+        self._search_host = np.maximum.accumulate(np.where(self._row_host > 0, self._row_host, 0))
+
+    def close(self) -> None:
+        self._file.close()
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ---------------------------------------------------------------- clock
+    @property
+    def clock(self) -> ClockFit:
+        """The device -> host clock mapping (fitted once, on packets sampled over the whole recording)."""
+        if self._clock is None:
+            samples = self._decoder.clock_samples
+            n_runs = max(1, min(FIT_SAMPLES // FIT_RUN, self._n_rows // FIT_RUN))
+            starts = np.unique(np.linspace(0, max(self._n_rows - FIT_RUN, 0), n_runs).astype(int))
+            device, host = zip(*(samples(int(a), int(a) + FIT_RUN) for a in starts))
+            device, host = np.concatenate(device), np.concatenate(host)
+            if len(device) == 0:
+                device, host = zip(*(samples(a, a + CHUNK_ROWS) for a in range(0, self._n_rows, CHUNK_ROWS)))
+                device, host = np.concatenate(device), np.concatenate(host)
+            if len(device) == 0:
+                for _ in self._decoder.iter_groups(0, self._n_rows):  # counts the damage (raises on it when strict)
+                    pass
+                raise self._error("no polarity events or frames in the whole recording")
+            order = np.argsort(device, kind="stable")
+            self._clock = robust_clock_fit(device[order], host[order])
+        return self._clock
+
+    # ---------------------------------------------------------------- public reads
+    @property
+    def signal_names(self) -> list[str]:
+        """Vehicle signals present (groups other than ``dvs`` with a ``data`` dataset)."""
+        return sorted(k for k, v in self._file.items() if k != "dvs" and isinstance(v, h5py.Group) and "data" in v)
+
+    def signal(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """(host µs int64, value float64) of one vehicle signal, zero tail removed, sorted by time."""
+        if name not in self.signal_names:
+            raise self._error(f"no signal '{name}' (signals present: {', '.join(self.signal_names) or 'none'})")
+        try:
+            data = self._file[name]["data"][:]
+        except OSError as exc:
+            raise self._error(f"signal '{name}' cannot be read ({exc})") from None
+        if data.ndim != 2 or data.shape[1] != 2:
+            raise self._error(f"signal '{name}' data is {data.shape}, expected (M, 2)")
+        t = data[:, 0].astype(np.int64)
+        keep = t > 0
+        t, v = t[keep], data[keep, 1].astype(np.float64)
+        if (t[1:] < t[:-1]).any():
+            order = np.argsort(t, kind="stable")
+            t, v = t[order], v[order]
+        return t, v
+
+    def _row_range(self, t0: float | None, t1: float | None) -> tuple[int, int]:
+        """Chunk-aligned rows whose packets can hold data of host times [t0, t1)."""
+        if t0 is None and t1 is None:
+            return 0, self._n_rows
+        margin = WINDOW_MARGIN_US + 3 * self.clock.residual_max_us
+        first = 0 if t0 is None else int(np.searchsorted(self._search_host, t0 - margin, "left"))
+        last = self._n_rows if t1 is None else int(np.searchsorted(self._search_host, t1 + margin, "right"))
+        return first // CHUNK_ROWS * CHUNK_ROWS, min(-(-last // CHUNK_ROWS) * CHUNK_ROWS, self._n_rows)
+
+    def events(self, t0_us: int | None = None, t1_us: int | None = None) -> np.ndarray:
+        """Valid polarity events with t0 <= t < t1 (host µs), time-sorted: fields t int64, x, y uint16, p uint8."""
+        clock = self.clock
+        windowed = t0_us is not None or t1_us is not None
+        lo = -np.inf if t0_us is None else t0_us
+        hi = np.inf if t1_us is None else t1_us
+        first, last = self._row_range(t0_us, t1_us)
+        segments, capacity = [], 0
+        tail_first = None  # device time of the first event of the last polarity packet read
+        while first < last:
+            ranges, bound = self._decoder.group_ranges(first, last)
+            out = _fresh_events(bound)
+            capacity += bound
+            n = 0
+            for a, b, header_cells in ranges:
+                group = self._decoder.decode_rows(a, b, header_cells)
+                t, x, y, p = clock.to_host(group.device_t), group.x, group.y, group.p
+                if windowed and len(t) and not (t[0] >= lo and t[-1] < hi):  # sorted: only edge groups need a mask
+                    keep = (t >= lo) & (t < hi)
+                    t, x, y, p = t[keep], x[keep], y[keep], p[keep]
+                part = out[n : n + len(t)]
+                part["t"], part["x"], part["y"], part["p"] = t, x, y, p
+                n += len(t)
+                if group.first_event_device is not None:
+                    tail_first = group.first_event_device
+            segments.append(out[:n])
+            # a long last packet may start before t1 while arriving after the margin: read on until one does not
+            if t1_us is None or tail_first is not None and clock.to_host(tail_first) >= t1_us:
+                break
+            first, last = last, min(last + CHUNK_ROWS, self._n_rows)
+        out = segments[0] if len(segments) == 1 else np.concatenate(segments or [np.zeros(0, EVENT_DTYPE)])
+        if not windowed and len(out) == 0:
+            raise self._error("no polarity events in the whole recording")
+        if len(out) > 1 and (out["t"][1:] < out["t"][:-1]).any():
+            out = out[np.argsort(out["t"], kind="stable")]
+        elif len(out) < capacity // 2:
+            out = out.copy()  # do not keep the margins' memory alive
+        return out
+
+    def frames(self, t0_us: int | None = None, t1_us: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """APS frames with end-of-frame host time in [t0, t1): (int64 µs (N,), uint16 (N, HEIGHT, WIDTH))."""
+        times, images, _ = self._frames(t0_us, t1_us)
+        return times, images
+
+    def frame_exposures(self, t0_us: int | None = None, t1_us: int | None = None) -> np.ndarray:
+        """(N, 2) host µs [start, end] of exposure of the frames that ``frames(t0, t1)`` returns."""
+        return self._frames(t0_us, t1_us)[2]
+
+    def _frames(self, t0_us: int | None, t1_us: int | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        clock = self.clock
+        times, images, exposures = [], [], []
+        for group in self._decoder.iter_groups(*self._row_range(t0_us, t1_us), events=False):
+            if not len(group.frame_device_t):
+                continue
+            t = clock.to_host(group.frame_device_t)
+            keep = np.ones(len(t), bool)
+            if t0_us is not None:
+                keep &= t >= t0_us
+            if t1_us is not None:
+                keep &= t < t1_us
+            times.append(t[keep])
+            exposures.append(clock.to_host(group.frame_exposure[keep]))
+            images += [img for img, k in zip(group.frame_images, keep) if k]
+        ft = np.concatenate(times) if times else np.zeros(0, np.int64)
+        img = np.stack(images) if images else np.zeros((0, caer.HEIGHT, caer.WIDTH), np.uint16)
+        exp = np.concatenate(exposures) if exposures else np.zeros((0, 2), np.int64)
+        order = np.argsort(ft, kind="stable")
+        return ft[order], img[order], exp[order]
+
+    def scan(self) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+        """Decode every row once and yield (event host µs, x, y, p, frame host µs), group by group.
+
+        Afterwards ``diagnostics`` covers the whole file; memory stays bounded by one group.
+        """
+        clock = self.clock
+        for first in range(0, self._n_rows, 16 * CHUNK_ROWS):
+            for group in self._decoder.iter_groups(first, min(first + 16 * CHUNK_ROWS, self._n_rows)):
+                yield clock.to_host(group.device_t), group.x, group.y, group.p, clock.to_host(group.frame_device_t)
+
+    @property
+    def diagnostics(self) -> Diagnostics:
+        """A copy of the counts so far."""
+        d = self._diag
+        return Diagnostics(**{k: (type(v)(v) if isinstance(v, (Counter, list)) else v) for k, v in d.__dict__.items()})
+
+    @property
+    def host_span_us(self) -> tuple[int, int]:
+        """First and last packet arrival on the host clock."""
+        valid = self._row_host[self._row_host > 0]
+        return int(valid[0]), int(valid[-1])
