@@ -21,15 +21,21 @@ import time
 from pathlib import Path
 
 import numpy as np
+from hydra import compose, initialize_config_dir
+from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
-import evsteer.paths
+from evsteer.common import SENSOR_HEIGHT as H
+from evsteer.common import SENSOR_WIDTH as W
+from evsteer.common import atomic_path
+from evsteer.data.cache import prepare_recording
 from evsteer.data.ddd17 import EVENT_DTYPE, ClockModel, write_recording
 from evsteer.data.events import event_histograms
-from evsteer.data.prepare import assemble, prepare_recording, settings_from_config
+from evsteer.data.protocol import assemble
+from evsteer.data.settings import protocol, recording_spec
+from evsteer.paths import CONF_DIR
 
 SCATTER_LIMIT = 1e9
-H, W = 260, 346
 
 
 def random_events(n: int, t0: int, t1: int, rng: np.random.Generator) -> np.ndarray:
@@ -103,15 +109,16 @@ def bench_recording(path: Path, seconds: float, rate: float) -> None:
         host = clock.to_host(np.arange(t0, t0 + int(seconds * 1e6) + 1, 100_000, dtype=np.int64))
         signals = {"steering_wheel_angle": (host, np.sin(np.arange(len(host)) / 50) * 30),
                    "vehicle_speed": (host, np.full(len(host), 50.0))}
-        tmp = path.with_name(path.name + ".tmp")
-        write_recording(tmp, chunks, frames=frames, frame_times=frame_t, signals=signals, clock=clock)
-        tmp.rename(path)
-    cfg = OmegaConf.create({"modality": OmegaConf.load(evsteer.paths.CONF_DIR / "modality/events.yaml"),
-                            "preparation": OmegaConf.load(evsteer.paths.CONF_DIR / "preparation/default.yaml")})
-    spec, protocol = settings_from_config(cfg)
+        with atomic_path(path) as tmp:
+            write_recording(tmp, chunks, frames=frames, frame_times=frame_t, signals=signals, clock=clock)
+    with initialize_config_dir(str(CONF_DIR), version_base="1.3"):
+        cfg = compose("prepare", overrides=["modality=events", "preparation=paper"])
+    representation = instantiate(cfg.modality)
+    prep = OmegaConf.to_container(cfg.preparation, resolve=True)
+    spec = recording_spec(prep, representation.cache_kind, representation.window_us)
     with tempfile.TemporaryDirectory() as out:
         cache = Path(out) / "bench.h5"
-        timing = prepare_recording(path, spec, cache)
+        timing = prepare_recording(path, spec, representation, cache)
         speed = timing["recording_s"] / timing["total"]
         print(f"== whole preparation, events @ 50 ms, {spec.output_size[0]} x {spec.output_size[1]}, one process")
         print(f"   {timing['recording_s']:.1f} recording s, {timing['events'] / 1e6:.1f} M events in {timing['total']:.2f} s "
@@ -121,7 +128,7 @@ def bench_recording(path: Path, seconds: float, rate: float) -> None:
                   f"   ({timing['recording_s'] / timing[stage]:7.1f}x real time alone)")
         other = timing["total"] - sum(timing[s] for s in ("decode", "histogram", "resize", "write"))
         print(f"   {'other':10s} {other:6.2f} s  {other / timing['total']:5.1%}")
-        bench_reading(assemble([cache], spec, protocol).split("train"))
+        bench_reading(assemble([cache], spec, representation, protocol(prep)).split("train"))
 
 
 def bench_reading(samples, batch: int = 16, batches: int = 40) -> None:

@@ -5,7 +5,7 @@
    must be several times what the models consume.
 3. Lightning against a plain PyTorch loop on the same model and batches: per-step time ratio (target <= 1.10).
 
-    python benchmarks/bench_train.py [--threads 1] [--steps 12] [--repeats 5] [--dataset-preset smoke]
+    python benchmarks/bench_train.py [--threads 1] [--steps 12] [--repeats 5] [--dataset-size smoke]
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ import numpy as np
 import pytorch_lightning as pl
 import torch
 from hydra import compose, initialize_config_dir
+from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
 from torch.utils.data import DataLoader, Dataset
 
@@ -32,7 +33,9 @@ MODELS = {"resnet18": "events", "resnet50": "events", "pilotnet": "grayscale", "
 
 def compose_cfg(overrides: list[str]):
     with initialize_config_dir(str(CONF_DIR), version_base="1.3"):
-        return compose("train", overrides=["preset=cpu", *overrides])
+        cfg = compose("train", overrides=["preset=cpu", *overrides], return_hydra_config=True)
+    HydraConfig.instance().set_config(cfg)  # the config names its preset from Hydra's choices
+    return cfg
 
 
 class FixedBatches(Dataset):
@@ -101,7 +104,7 @@ def lightning_loop(module: SteeringRegressor, loader: DataLoader, warmup: int) -
 
 
 def loader_rate(cfg, seconds: float = 10.0) -> tuple[float, tuple[int, int, int]]:
-    data = prepare(cfg)
+    data = prepare(cfg.dataset, cfg.subset.name, cfg.modality, cfg.preparation)
     datamodule = SteeringDataModule(data, **cfg.data, sequence_length=cfg.model.sequence_length, seed=0)
     n, start = 0, time.perf_counter()
     while time.perf_counter() - start < seconds:
@@ -117,13 +120,13 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--steps", type=int, default=12, help="timed training steps per model (after 2 warm-up)")
     parser.add_argument("--repeats", type=int, default=5, help="interleaved Lightning / plain-loop repetitions")
-    parser.add_argument("--dataset-preset", default="smoke", help="synthetic dataset for the loader measurement")
+    parser.add_argument("--dataset-size", default="smoke", help="synthetic dataset size for the loader measurement")
     parser.add_argument("--data-dir", default=None, help="paths.data_dir for the prepared cache (default: project)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     warnings.filterwarnings("ignore")
     # short sequences so that even the seconds-long smoke recordings have every split; the rate does not depend on it
-    data_overrides = [f"dataset.preset={args.dataset_preset}", "preparation.split.train_s=2",
+    data_overrides = [f"dataset.size={args.dataset_size}", "preparation.split.train_s=2",
                       "preparation.split.test_s=1"] + ([f"paths.data_dir={args.data_dir}"] if args.data_dir else [])
     warmup = 2
     print(f"threads={args.threads}  batch={compose_cfg([]).data.batch_size}  steps={args.steps}")

@@ -5,4 +5,4 @@ defaults:
   - dataset: synthetic
   - subset: all
   - modality: events
-  - preparation: default
+  - preparation: paper

@@ -2,13 +2,17 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 from hydra import compose, initialize_config_dir
 
 from evsteer.data.ddd17 import EVENT_DTYPE, ClockModel, write_recording
 from evsteer.data.manifest import ManifestEntry, write_manifest
+from evsteer.data.prepare import prepare
+from evsteer.data.representations import EventCounts
 from evsteer.paths import CONF_DIR
 
 CLOCK = ClockModel(drift_ppm=0.0)
@@ -60,3 +64,19 @@ def compose_cfg(manifest: Path, cache_dir: Path, *overrides: str):
             "preparation.split.train_s=4", "preparation.split.test_s=2", "preparation.split.val_fraction=0.34",
             *overrides,
         ])
+
+
+def prepare_config(cfg):
+    """``prepare`` with the nodes of a composed evsteer-prepare or evsteer-train config."""
+    return prepare(cfg.dataset, cfg.subset.name, cfg.modality, cfg.preparation)
+
+
+@dataclass(frozen=True)
+class SignedCounts(EventCounts):
+    """A representation defined outside the package: one channel, ON minus OFF of the scaled counts, on [0, 1]."""
+
+    channels: ClassVar[int] = 1
+
+    def scale(self, stored):
+        on_off = super().scale(stored)
+        return 0.5 + 0.5 * (on_off[:, :1] - on_off[:, 1:])

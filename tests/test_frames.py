@@ -7,6 +7,7 @@ import pytest
 
 from evsteer.data.frames import (
     area_resize,
+    difference_image,
     crop,
     latest_distinct_pairs,
     latest_frames,
@@ -86,3 +87,15 @@ def test_non_integer_resize_equals_the_overlap_matrices():
     expected = rows @ images.astype(np.float64) @ cols.T
     np.testing.assert_allclose(sum_resize(images, (64, 86)), expected, rtol=1e-5)
     np.testing.assert_allclose(area_resize(images, (64, 86)), expected * (64 * 86) / (260 * 346), rtol=1e-5)
+
+
+def test_difference_image_linear_log_and_clipping():
+    latest = np.array([[0.5, 1.0, 0.0]], np.float32)
+    previous = np.array([[0.5, 0.0, 1.0]], np.float32)
+    np.testing.assert_allclose(difference_image(latest, previous), [[0.5, 1.0, 0.0]])
+    log = difference_image(np.float32([[0.2]]), np.float32([[0.1]]), "log")
+    expected = 0.5 + 0.5 * (np.log(0.2 * 255 + 1e-3) - np.log(0.1 * 255 + 1e-3)) / (np.log(255) - np.log(1e-3))
+    np.testing.assert_allclose(log, [[expected]], rtol=1e-6)
+    assert log.dtype == np.float32
+    with pytest.raises(ValueError, match="one of linear, log"):
+        difference_image(latest, previous, "sqrt")

@@ -7,9 +7,10 @@ import pickle
 import h5py
 import numpy as np
 import pytest
-from prepare_helpers import FRAME_PERIOD_US, HOST_ZERO, compose_cfg, steering_at, write_dataset
+from evsteer.data.prepare import PreparationError
+from prepare_helpers import FRAME_PERIOD_US, HOST_ZERO, compose_cfg, prepare_config, steering_at, write_dataset
 
-from evsteer.data.prepare import prepare
+from evsteer.data.representations import EventCounts, Grayscale, GrayscaleDiff
 
 
 @pytest.fixture(scope="module")
@@ -21,7 +22,7 @@ def dataset(tmp_path_factory):
 @pytest.fixture(scope="module")
 def events_data(dataset):
     manifest, cache = dataset
-    return prepare(compose_cfg(manifest, cache))
+    return prepare_config(compose_cfg(manifest, cache))
 
 
 def test_splits_shapes_and_labels(events_data):
@@ -101,7 +102,7 @@ def test_sample_set_pickles_for_worker_processes(events_data):
 
 def test_grayscale_and_diff(dataset):
     manifest, cache = dataset
-    gray = prepare(compose_cfg(manifest, cache, "modality=grayscale"))
+    gray = prepare_config(compose_cfg(manifest, cache, "modality=grayscale"))
     s = gray.split("test")
     x = s.inputs(np.arange(len(s)))
     assert gray.input_shape == (1, 130, 173) and x.shape == (len(s), 1, 130, 173)
@@ -109,17 +110,36 @@ def test_grayscale_and_diff(dataset):
     latest = (s.t_us - HOST_ZERO - 2_000) // FRAME_PERIOD_US
     np.testing.assert_allclose(x[:, 0, 0, 0], 300 * latest / 65535, atol=1e-6)
     assert np.all(x.std(axis=(1, 2, 3)) < 1e-6)
-    diff = prepare(compose_cfg(manifest, cache, "modality=diff"))
+    diff = prepare_config(compose_cfg(manifest, cache, "modality=diff"))
     d = diff.split("test").inputs(np.arange(4))
     np.testing.assert_allclose(d, 0.5 + 0.5 * 300 / 65535, atol=1e-6)  # two distinct frames 300 apart
     assert len(set(gray.info["cache_files"])) == 2 and gray.info["cache_files"] == diff.info["cache_files"]
-    log = prepare(compose_cfg(manifest, cache, "modality=diff", "preparation.diff_scaling=log"))
+    log = prepare_config(compose_cfg(manifest, cache, "modality=diff", "preparation.diff_scaling=log"))
     assert log.split("test").inputs([0]).max() > 0.5
+
+
+def test_modality_configs_choose_their_representation_by_target(dataset):
+    manifest, cache = dataset
+    for modality, cls in (("events", EventCounts), ("grayscale", Grayscale), ("diff", GrayscaleDiff)):
+        cfg = compose_cfg(manifest, cache, f"modality={modality}")
+        assert cfg.modality._target_ == f"{cls.__module__.rsplit('.', 1)[0]}.{cls.__name__}"
+        assert "channels" not in cfg.modality  # the component owns its channel count
+
+
+def test_a_new_representation_is_one_class_and_one_target(dataset, events_data):
+    """Preparation has no modality branch: a class defined in the tests, named by ``_target_``, is enough."""
+    manifest, cache = dataset
+    signed = prepare_config(compose_cfg(manifest, cache, "modality._target_=prepare_helpers.SignedCounts"))
+    assert signed.input_shape == (1, 130, 173)
+    assert signed.info["cache_files"] == events_data.info["cache_files"]  # it reads the event-count cache
+    on_off = events_data.split("test").inputs(np.arange(5))
+    np.testing.assert_allclose(signed.split("test").inputs(np.arange(5))[:, 0],
+                               0.5 + 0.5 * (on_off[:, 0] - on_off[:, 1]), atol=1e-6)
 
 
 def test_released_variant_composes_and_prepares(dataset):
     manifest, cache = dataset
-    data = prepare(compose_cfg(manifest, cache, "preparation=released", "preparation.split.train_s=4",
+    data = prepare_config(compose_cfg(manifest, cache, "preparation=released", "preparation.split.train_s=4",
                                "preparation.split.test_s=2"))
     assert data.input_shape == (2, 200, 200)
     s = data.split("test")
@@ -129,14 +149,14 @@ def test_released_variant_composes_and_prepares(dataset):
 
 def test_subset_selects_recordings(dataset):
     manifest, cache = dataset
-    data = prepare(compose_cfg(manifest, cache, "subset=night"))
+    data = prepare_config(compose_cfg(manifest, cache, "subset=night"))
     assert data.info["subsets"] == ["night"] and len(data.info["cache_files"]) == 1
     assert set(data.split("train").recording) == {0}
 
 
 def test_log_event_scaling_and_mirror_fit_symmetric_labels(dataset, events_data):
     manifest, cache = dataset
-    data = prepare(compose_cfg(manifest, cache, "preparation.event_scaling=log", "preparation.augment.mirror=0.5"))
+    data = prepare_config(compose_cfg(manifest, cache, "preparation.event_scaling=log", "preparation.augment.mirror=0.5"))
     train = data.split("train")
     assert train.mirror == 0.5 and data.split("val").mirror == 0.0 and data.split("test").mirror == 0.0
     assert data.label_stats["mean_deg"] == pytest.approx(0.0, abs=1e-9)  # fitted on the angles and their negation
@@ -153,16 +173,14 @@ def test_log_event_scaling_and_mirror_fit_symmetric_labels(dataset, events_data)
     ("preparation.augment.mirror=1.5", "augment.mirror must be a probability"),
 ])
 def test_bad_scaling_or_mirror_is_named(dataset, override, message):
-    from evsteer.data.prepare import PreparationError
-
     manifest, cache = dataset
     with pytest.raises(PreparationError, match=message):
-        prepare(compose_cfg(manifest, cache, override))
+        prepare_config(compose_cfg(manifest, cache, override))
 
 
 def test_guard_band_keeps_labels_inside_their_own_sequence(dataset, events_data):
     manifest, cache = dataset
-    data = prepare(compose_cfg(manifest, cache, "preparation.split.guard_s=0.5"))
+    data = prepare_config(compose_cfg(manifest, cache, "preparation.split.guard_s=0.5"))
     cycle_ms = 6000  # the helpers' 4 s train / 2 s test
     for name in ("train", "val", "test"):
         guarded, plain = data.split(name), events_data.split(name)
@@ -173,4 +191,4 @@ def test_guard_band_keeps_labels_inside_their_own_sequence(dataset, events_data)
         else:
             assert np.all(label_phase < 4000)
     with pytest.raises(Exception, match="guard_s must be >= 0"):
-        prepare(compose_cfg(manifest, cache, "preparation.split.guard_s=-1"))
+        prepare_config(compose_cfg(manifest, cache, "preparation.split.guard_s=-1"))

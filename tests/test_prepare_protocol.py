@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from evsteer.data.labels import interpolate_signal, window_labels
-from evsteer.data.prepare import HIST_BINS, _percentile_from_hist
+from evsteer.data.representations.event_counts import HIST_BINS, percentile_from_hist
 from evsteer.data.split import LabelNormalizer, SampleFilter, alternating_sequences, choose_validation, near_boundary
 
 
@@ -101,4 +101,4 @@ def test_percentile_from_value_histogram(scale):
     overflow = values[values >= HIST_BINS - 1]
     for q in (50.0, 99.0, 99.98):
         expected = np.percentile(values[values > 0], q)
-        assert _percentile_from_hist(hist, q, lambda: overflow) == pytest.approx(expected)
+        assert percentile_from_hist(hist, q, lambda: overflow) == pytest.approx(expected)

@@ -7,10 +7,9 @@ from pathlib import Path
 
 import pytest
 import yaml
-from hydra import compose, initialize_config_dir
+from config_helpers import compose_train
 from mlflow.tracking import MlflowClient
 
-from evsteer.paths import CONF_DIR
 from evsteer.training.tracking import CreateExperiment
 from evsteer.training.train import train
 
@@ -28,11 +27,6 @@ def smoke(root: Path, data_dir: Path, *extra: str) -> list[str]:
 def run_cli(*overrides: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "evsteer.training.train", *overrides], capture_output=True,
                           text=True, timeout=600)
-
-
-def compose_train(overrides):
-    with initialize_config_dir(str(CONF_DIR), version_base="1.3"):
-        return compose("train", overrides=list(overrides))
 
 
 def test_smoke_run_leaves_a_finished_mlflow_run(tmp_path, data_dir):

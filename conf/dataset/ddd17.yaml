@@ -1,5 +1,5 @@
 # Real DDD17/DDD20 raw recordings. Write manifest.csv next to them (columns: file, subset; see README).
+_target_: evsteer.data.manifest.ManifestDataset
 name: ddd17
-kind: manifest
 root: ${oc.env:DDD17_ROOT,${paths.data_dir}/ddd17}
 manifest: ${dataset.root}/manifest.csv

@@ -1,5 +1,5 @@
 # Any dataset described by a manifest: dataset.manifest=/path/to/manifest.csv
+_target_: evsteer.data.manifest.ManifestDataset
 name: custom
-kind: manifest
 manifest: ???
 root: ${oc.select:dataset.manifest,.}

@@ -1,4 +1,6 @@
-# Difference of the two latest distinct APS frames at the end of each window (scaling: preparation.diff_scaling).
+# Difference of the two latest distinct APS frames at the end of each window.
+_target_: evsteer.data.representations.GrayscaleDiff
 name: diff
-channels: 1
 window_ms: 50
+full_scale: ${preparation.frame_full_scale}
+scaling: ${preparation.diff_scaling}

@@ -1,4 +1,6 @@
-# Two event-count histograms (ON, OFF) per window of window_ms (the integration time T; 50 ms is the paper's best).
+# Two event-count histograms (ON, OFF) per window of window_ms (the integration time T).
+_target_: evsteer.data.representations.EventCounts
 name: events
-channels: 2
 window_ms: 50
+percentile: ${preparation.event_percentile}
+scaling: ${preparation.event_scaling}

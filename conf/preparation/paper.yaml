@@ -1,5 +1,5 @@
 # The paper's protocol (Sections 3.2.1 and 4.1); the choices it leaves open are marked "open".
-name: default
+name: paper
 crop: null                     # open: {top, left, height, width} in sensor pixels; null = the whole 346 x 260 frame
 output_size: [130, 173]        # open: (height, width) after the crop; counts are summed, frames area-averaged
 label_offset_us: 333333        # steering angle 1/3 s after the end of the window

@@ -1,6 +1,6 @@
 # The authors' released code (uzh-rpg/cvpr18_event_steering_angle), where it differs from the paper text.
 defaults:
-  - default
+  - paper
   - _self_
 
 name: released

@@ -1,13 +1,10 @@
 # @package _global_
-# A run on a 2-core CPU in about 1.5 minutes for ResNet50 (40 s for ResNet18, less for the baselines; idle cores),
-# so that a paper table (5-6 runs) finishes in 3-7 min per seed: the full frame down-sampled to 64 x 86, 5 epochs of at
-# most 20 steps (3200 training samples), validation on at most 5 batches, the whole test split, and a higher
+# The budget of a 2-core CPU (run times in results/README.md): the full frame down-sampled to 64 x 86, 5 epochs of
+# at most 20 steps (3200 training samples), validation on at most 5 batches, the whole test split, and a higher
 # learning rate than the released code's to make up for the few steps.
-preset: cpu
 preparation:
   crop: {top: 2, left: 1, height: 256, width: 344}  # so that 64 x 86 is an exact 4 x 4 block sum of the sensor
   output_size: [64, 86]
-  event_scaling: log  # measured on the synthetic default, ResNet18 day_sun 50 ms: test EVA -0.12 linear, 0.23 log
 optimizer:
   lr: 1.0e-3
 trainer:

@@ -4,6 +4,5 @@
 defaults:
   - override /trainer: gpu
 
-preset: paper
 data:
   num_workers: 4

@@ -1,8 +1,7 @@
 # @package _global_
 # CI smoke test: the smallest synthetic dataset, a tiny input, one epoch of a few batches (~1 minute end to end).
-preset: smoke
 dataset:
-  preset: smoke             # the synthetic dataset's smoke preset (ignored by other datasets)
+  size: smoke               # the synthetic dataset's smallest size (unused by other datasets)
 preparation:
   output_size: [64, 86]     # PilotNet and CNN-LSTM need at least 61 x 61
   split:                    # the smoke recordings last seconds: 2 s train / 1 s test sequences

@@ -1,4 +1,4 @@
-"""APS frame selection and the crop/resize shared by every input (pure functions on arrays)."""
+"""APS frame selection, the crop/resize shared by every input, and frame differences (pure functions on arrays)."""
 
 from __future__ import annotations
 
@@ -102,3 +102,21 @@ def to_uint16(values: np.ndarray) -> np.ndarray:
         return values
     rounded = values if np.issubdtype(values.dtype, np.integer) else np.rint(values)
     return np.minimum(rounded, np.iinfo(np.uint16).max).astype(np.uint16)
+
+
+DIFF_SCALINGS = ("linear", "log")
+LOG_DIFF_EPS = 1e-3  # released code: (log(I_t + 1e-3) - log(I_t-1 + 1e-3)) / (log 255 - log 1e-3), I in 0..255
+
+
+def difference_image(latest: np.ndarray, previous: np.ndarray, scaling: str = "linear") -> np.ndarray:
+    """float32 0.5 + 0.5 clip(d, -1, 1) of two frames scaled to [0, 1]: ``linear`` d = latest - previous (the
+    paper), ``log`` d = the released code's log-intensity difference on the 8-bit scale the public tools use."""
+    if scaling not in DIFF_SCALINGS:
+        raise ValueError(f"difference scaling must be one of {', '.join(DIFF_SCALINGS)}, got '{scaling}'")
+    if scaling == "log":
+        to8 = 255.0  # value // 256 for 16-bit frames
+        latest, previous = np.log(latest * to8 + LOG_DIFF_EPS), np.log(previous * to8 + LOG_DIFF_EPS)
+        diff = (latest - previous) / (np.log(255.0) - np.log(LOG_DIFF_EPS))
+    else:
+        diff = latest - previous
+    return (0.5 + 0.5 * np.clip(diff, -1.0, 1.0)).astype(np.float32)

@@ -12,6 +12,9 @@ import os
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import ClassVar
+
+from evsteer.common import atomic_path
 
 SUBSETS = ("day", "day_sun", "evening", "night")
 ALL = "all"
@@ -62,8 +65,7 @@ def read_manifest(path: str | os.PathLike) -> list[ManifestEntry]:
 def write_manifest(path: str | os.PathLike, entries: Iterable[ManifestEntry]) -> Path:
     """Write a manifest atomically (temporary name, then rename); files are stored relative to its folder."""
     path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w", newline="") as f:
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(COLUMNS)
         for e in entries:
@@ -71,7 +73,6 @@ def write_manifest(path: str | os.PathLike, entries: Iterable[ManifestEntry]) ->
             rel = os.path.relpath(file, path.parent) if file.is_absolute() else str(file)
             writer.writerow([rel, e.subset, "" if e.seed is None else e.seed,
                              "" if e.duration_s is None else f"{e.duration_s:g}", e.config_hash or ""])
-    os.replace(tmp, path)
     return path
 
 
@@ -84,3 +85,23 @@ def select_subset(entries: Sequence[ManifestEntry], subset: str, source: str | o
         present = sorted({e.subset for e in entries})
         raise ManifestError(f"{source}: no recordings of subset '{subset}' (subsets present: {', '.join(present)})")
     return chosen
+
+
+class ManifestDataset:
+    """A dataset of raw recordings listed in a manifest (``dataset=ddd17`` or ``dataset=manifest``); the config
+    node ``dataset`` instantiates it (or a subclass, such as the synthetic dataset) by ``_target_``."""
+
+    kind: ClassVar[str] = "manifest"
+
+    def __init__(self, name: str, manifest: str | os.PathLike, root: str | os.PathLike | None = None,
+                 size: str | None = None) -> None:
+        """``size`` is the synthetic dataset's size that a training preset may set (``preset=smoke``); recordings
+        listed in a manifest are as long as they are, so it is accepted and unused here."""
+        self.name, self.manifest, self.root = name, Path(manifest), None if root is None else Path(root)
+
+    def manifest_path(self) -> Path:
+        """The manifest file (a subclass may make the dataset first)."""
+        return self.manifest
+
+    def entries(self) -> list[ManifestEntry]:
+        return read_manifest(self.manifest_path())

@@ -28,12 +28,13 @@ def header_lines(result: TableResult, command: str) -> list[str]:
     data = ", ".join(result.tag_values("dataset")) or "unknown"
     if kinds:
         data += f" ({' / '.join('synthetic recordings' if k == 'synthetic' else 'real recordings' for k in kinds)}"
-        presets = result.tag_values("dataset_preset")
-        data += f", dataset preset {', '.join(presets)})" if presets else ")"
+        sizes = result.tag_values("dataset_size")
+        data += f", size {', '.join(sizes)})" if sizes else ")"
     inits = result.tag_values("init_effective") or result.tag_values("init")
     lines = [
         f"- Dataset: {data}",
         f"- Training preset: {', '.join(result.tag_values('preset')) or 'unknown'}",
+        f"- Preparation: {', '.join(result.tag_values('preparation')) or 'unknown'}",
         f"- Seeds: {', '.join(result.tag_values('seed')) or 'none'}",
         f"- Initialisation: {'; '.join(inits) or 'unknown'}",
         f"- Commit: {', '.join(result.tag_values('git_commit')) or 'unknown'}",

@@ -8,8 +8,6 @@ from __future__ import annotations
 
 import csv
 import functools
-import hashlib
-import json
 import os
 import shlex
 import subprocess
@@ -19,16 +17,19 @@ from pathlib import Path
 from typing import Any
 
 from hydra.experimental.callback import Callback
+from hydra.utils import get_class
 from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
 from omegaconf import DictConfig, OmegaConf
+
+from evsteer.common import stable_hash
 
 # Keys that say where things go or how fast they run, not what is computed: left out of ``config_hash``.
 BOOKKEEPING_KEYS = (
     "hydra", "paths", "logger", "ckpt_path", "table.sweep_id", "data.num_workers", "data.eval_batch_size",
     "trainer.enable_progress_bar", "trainer.log_every_n_steps", "callbacks.model_checkpoint.dirpath",
     "preparation.cache_dir", "preparation.n_jobs", "preparation.read_span_s", "preparation.chunk_windows",
-    "preparation.compression", "preparation.compression_level",
+    "preparation.compression", "preparation.compression_level", "dataset.n_jobs",
 )
 
 
@@ -70,7 +71,7 @@ def config_hash(cfg: DictConfig, exclude: Sequence[str] = BOOKKEEPING_KEYS) -> s
             node = node.get(key) if isinstance(node, dict) else None
         if isinstance(node, dict):
             node.pop(leaf, None)
-    return hashlib.sha256(json.dumps(container, sort_keys=True, default=str).encode()).hexdigest()[:16]
+    return stable_hash(container)
 
 
 @functools.cache
@@ -98,7 +99,7 @@ def run_tags(cfg: DictConfig) -> dict[str, str]:
     """The tags that tables select runs by; ``table``, ``row``, ``column``, ``sweep_id`` come from ``cfg.table``."""
     tags = {
         "dataset": cfg.dataset.name,
-        "dataset_kind": cfg.dataset.kind,
+        "dataset_kind": get_class(cfg.dataset._target_).kind,
         "git_commit": code_version(),
         "command": launch_command(),
         "subset": cfg.subset.name,
@@ -106,12 +107,13 @@ def run_tags(cfg: DictConfig) -> dict[str, str]:
         "window_ms": f"{cfg.modality.window_ms:g}",
         "model": cfg.model.name,
         "init": cfg.init.name,
+        "preparation": cfg.preparation.name,
         "preset": cfg.preset,
         "seed": cfg.seed,
         "config_hash": config_hash(cfg),
     }
-    if cfg.dataset.kind == "synthetic":
-        tags["dataset_preset"] = cfg.dataset.preset
+    if tags["dataset_kind"] == "synthetic":
+        tags["dataset_size"] = cfg.dataset.size
     table = OmegaConf.select(cfg, "table")
     if table is not None:
         for key in ("name", "row", "column", "sweep_id"):

@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import logging
 import warnings
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -81,20 +82,29 @@ def log_inputs(logger: MLFlowLogger, cfg: DictConfig, data: Any, output_dir: Pat
         logger.experiment.log_artifact(logger.run_id, str(path))
 
 
-def imagenet_weights(cfg: DictConfig, tags: dict[str, str]) -> tuple[dict | None, str | None]:
-    """(ImageNet state dict or None, why it is unavailable or None). Without weights a run stops with the message
-    that says how to provide them, unless ``init.fallback=random`` (tables) lets it train from random init."""
+@dataclass(frozen=True)
+class InitWeights:
+    """What ``init`` gives the network: ImageNet weights, or random init, and whether random init stands in for
+    ImageNet weights that could not be had (``init.fallback=random``), or why a table cell cannot run."""
+
+    imagenet_state: dict | None = None
+    fell_back: bool = False
+    unavailable: str | None = None
+
+
+def init_weights(cfg: DictConfig) -> InitWeights:
+    """The weights ``cfg.init`` asks for. Without ImageNet weights a run stops with the message that says how to
+    provide them, unless ``init.fallback=random`` lets it train from random init; a table cell records why."""
     if not cfg.init.pretrained:
-        return None, None
+        return InitWeights()
     try:
-        return load_imagenet_state_dict(cfg.model.net.arch, cfg.init.weights_path, cfg.init.weights), None
+        return InitWeights(load_imagenet_state_dict(cfg.model.net.arch, cfg.init.weights_path, cfg.init.weights))
     except ImageNetWeightsError as exc:
         if cfg.init.get("fallback") == "random":
-            tags["init_effective"] = "random (ImageNet weights unavailable)"
-            return None, None
+            return InitWeights(fell_back=True)
         if OmegaConf.select(cfg, "table") is None:
             raise
-        return None, f"ImageNet weights unavailable: {exc}"
+        return InitWeights(unavailable=f"ImageNet weights unavailable: {exc}")
 
 
 def train(cfg: DictConfig) -> dict[str, float]:
@@ -104,7 +114,10 @@ def train(cfg: DictConfig) -> dict[str, float]:
     counted in this sweep too), and a cell that cannot run (ImageNet weights unavailable) is recorded as such."""
     check_config(cfg)
     tags = tracking.run_tags(cfg)
-    imagenet_state, unavailable = imagenet_weights(cfg, tags)
+    weights = init_weights(cfg)
+    if weights.fell_back:
+        tags["init_effective"] = "random (ImageNet weights unavailable)"
+    unavailable = weights.unavailable
     in_table = OmegaConf.select(cfg, "table") is not None
     if in_table:
         experiment_id = tracking.ensure_experiment(
@@ -127,9 +140,9 @@ def train(cfg: DictConfig) -> dict[str, float]:
     pl.seed_everything(cfg.seed, workers=True)
     warnings.filterwarnings("ignore", ".*does not have many workers.*")
 
-    data = prepare(cfg)
+    data = prepare(cfg.dataset, cfg.subset.name, cfg.modality, cfg.preparation)
     datamodule = SteeringDataModule(data, **cfg.data, sequence_length=cfg.model.sequence_length, seed=cfg.seed)
-    module = build_module(cfg, data, imagenet_state)
+    module = build_module(cfg, data, weights.imagenet_state)
     tracking.ensure_experiment(cfg.logger.tracking_uri, cfg.logger.experiment_name, cfg.logger.artifact_location)
     logger = instantiate(cfg.logger, run_name=tracking.run_name(tags), tags=tags)
     callbacks = [instantiate(c) for c in cfg.callbacks.values()]

@@ -1,0 +1,99 @@
+"""Apply the protocol to prepared recordings: sequences, validation, filters, label normalisation, input scaling."""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from dataclasses import asdict
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from evsteer.data.representations import Representation
+from evsteer.data.samples import InputStore, PreparedData, SampleSet
+from evsteer.data.settings import CACHE_VERSION, PreparationError, Protocol, RecordingSpec
+from evsteer.data.split import LabelNormalizer, alternating_sequences, choose_validation, near_boundary
+
+SPLITS = ("train", "val", "test")
+
+
+def assemble(caches: list[Path], spec: RecordingSpec, representation: Representation,
+             protocol: Protocol) -> PreparedData:
+    """The train/val/test samples of the cached recordings under ``protocol``, inputs scaled as fitted on the
+    training windows."""
+    columns = defaultdict(list)
+    input_rows, first_window = [], []
+    sequence_base = 0
+    for r, path in enumerate(caches):
+        with h5py.File(path, "r") as f:
+            t_start, t_end = f["t_start_us"][:], f["t_end_us"][:]
+            rows = representation.input_rows(f)
+            has_input = (rows >= 0).all(axis=1)
+            if not has_input.any():
+                raise PreparationError(f"{f.attrs['recording']}: no window has the {representation.name} input")
+            input_rows.append(rows)
+            first_window.append(int(np.argmax(has_input)))
+            usable = f["label_valid"][:] & has_input
+            t_origin = int(f.attrs["t_origin_us"])
+            local_seq, is_train = alternating_sequences(t_start, t_origin, protocol.train_us, protocol.test_us)
+            usable &= ~near_boundary(t_start, t_end, t_origin, protocol.train_us, protocol.test_us, protocol.guard_us)
+            columns["labels_deg"].append(f["steering_deg"][:])
+            columns["speed_kmh"].append(f["speed_kmh"][:])
+        columns["t_us"].append(t_end)
+        columns["recording"].append(np.full(len(t_end), r, np.int32))
+        columns["sequence"].append(local_seq + sequence_base)
+        columns["window"].append(np.arange(len(t_end), dtype=np.int64))
+        columns["is_train"].append(is_train)
+        columns["usable"].append(usable)
+        sequence_base += 2 * (int(local_seq.max()) // 2 + 1)  # ids stay unique across recordings, even = train
+    c = {k: np.concatenate(v) for k, v in columns.items()}
+    rng = np.random.default_rng(protocol.seed)
+    train_sequences = np.unique(c["sequence"][c["is_train"] & c["usable"]])
+    val_sequences = choose_validation(train_sequences, protocol.val_fraction, rng)
+    in_val = np.isin(c["sequence"], val_sequences)
+    masks = {
+        "train": c["is_train"] & ~in_val & c["usable"],
+        "val": in_val & c["usable"],
+        "test": ~c["is_train"] & c["usable"],
+    }
+    selected = {}
+    for name in SPLITS:
+        idx = np.flatnonzero(masks[name])
+        rule = protocol.train_filter if name == "train" else protocol.eval_filter
+        selected[name] = idx[rule.keep(c["labels_deg"][idx], c["speed_kmh"][idx], rng)]
+    if len(selected["train"]) == 0:
+        raise PreparationError(f"no training samples left after the split and filters ({len(caches)} recording(s))")
+    train_deg = c["labels_deg"][selected["train"]].astype(np.float64)
+    if protocol.mirror > 0:  # mirrored samples carry the negated angles: fit on the distribution actually served
+        train_deg = np.concatenate([train_deg, -train_deg])
+    normalizer = LabelNormalizer.fit(train_deg, protocol.trim_sigma)
+
+    train = selected["train"]
+    train_windows = [c["window"][train[c["recording"][train] == r]] for r in range(len(caches))]
+    fitted = representation.fitted(caches, train_windows)
+    store = InputStore(caches, fitted, input_rows, np.array(first_window, np.intp))
+    splits = {}
+    for name, idx in selected.items():
+        labels = c["labels_deg"][idx].astype(np.float32)
+        splits[name] = SampleSet(
+            name=name, labels_deg=labels, labels_norm=normalizer.normalize(labels),
+            speed_kmh=c["speed_kmh"][idx].astype(np.float32), t_us=c["t_us"][idx].astype(np.int64),
+            recording=c["recording"][idx], sequence=c["sequence"][idx], window=c["window"][idx], store=store,
+            mirror=protocol.mirror if name == "train" else 0.0,
+        )
+    info = {
+        "modality": representation.name,
+        "window_us": spec.window_us,
+        "representation": {"class": type(representation).__name__, **asdict(representation)},
+        "spec": asdict(spec),
+        "protocol": asdict(protocol),
+        "cache_files": [str(p) for p in caches],
+        "cache_keys": [p.stem.rsplit("-", 1)[-1] for p in caches],
+        "cache_version": CACHE_VERSION,
+        "label_stats": normalizer.as_dict(),
+        **fitted.fit_record(),
+        "n_samples": {k: int(len(v)) for k, v in selected.items()},
+        "n_sequences": {k: int(len(np.unique(c["sequence"][v]))) for k, v in selected.items()},
+        "val_sequences": val_sequences.tolist(),
+    }
+    return PreparedData(splits, normalizer, (representation.channels, *spec.output_size), info)

@@ -1,0 +1,11 @@
+"""Input representations as components: each module owns one representation's cache, inputs and scaling.
+
+``conf/modality/*.yaml`` chooses one by ``_target_``; preparation only calls the ``Representation`` interface.
+"""
+
+from evsteer.data.representations.base import Representation
+from evsteer.data.representations.event_counts import EventCounts
+from evsteer.data.representations.grayscale import Grayscale
+from evsteer.data.representations.grayscale_diff import GrayscaleDiff
+
+__all__ = ["EventCounts", "Grayscale", "GrayscaleDiff", "Representation"]

@@ -1,0 +1,69 @@
+"""What every input representation provides to preparation: its cache, its inputs per window, its scaling."""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import MutableMapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, ClassVar
+
+import h5py
+import numpy as np
+
+from evsteer.data.settings import PreparationError, positive
+
+if TYPE_CHECKING:
+    from evsteer.data.cache import WindowGrid
+    from evsteer.data.ddd17 import Recording
+    from evsteer.data.settings import RecordingSpec
+
+
+@dataclass(frozen=True)
+class Representation(ABC):
+    """An input representation, chosen by ``_target_`` in ``conf/modality/``.
+
+    It owns what it writes into a recording's cache file, which cached rows make the input of each window (so
+    which windows have an input at all), its channel count and its scaling to [0, 1]. Representations with the
+    same ``cache_kind`` share one cache file per recording (grayscale and its difference read the same frames).
+    Preparation knows nothing else about them, so a new representation is one module and one config file.
+    """
+
+    name: str
+    window_ms: float
+
+    channels: ClassVar[int]
+    cache_kind: ClassVar[str]  # what the cache file holds; enters its key
+    stored: ClassVar[str]  # the cache dataset whose rows ``scale`` turns into inputs
+
+    def __post_init__(self) -> None:
+        window_us = int(round(positive(self.window_ms, "modality.window_ms (the integration time)") * 1000))
+        if window_us <= 0:
+            raise PreparationError(f"modality.window_ms={self.window_ms} is below one microsecond")
+
+    @property
+    def window_us(self) -> int:
+        return int(round(float(self.window_ms) * 1000))
+
+    @abstractmethod
+    def write_cache(
+        self, rec: Recording, f: h5py.File, grid: WindowGrid, spec: RecordingSpec, timing: MutableMapping[str, float]
+    ) -> None:
+        """Write this representation's datasets for every window of ``grid`` into the open cache file ``f``,
+        streamed ``spec.read_span_us`` at a time; add the seconds spent per stage to ``timing``."""
+
+    @abstractmethod
+    def input_rows(self, f: h5py.File) -> np.ndarray:
+        """intp (n_windows, k): the rows of ``stored`` that make each window's input; -1 where one is missing."""
+
+    def fitted(self, caches: list[Path], train_windows: list[np.ndarray]) -> Representation:
+        """This representation with its scaling fitted on the training windows of each cache (default: none)."""
+        return self
+
+    @abstractmethod
+    def scale(self, stored: np.ndarray) -> np.ndarray:
+        """float32 (n, channels, H, W) in [0, 1] from the stored rows, shape (k, n, ...) as ``input_rows`` lists."""
+
+    def fit_record(self) -> dict:
+        """What ``fitted`` learned, for the record of the prepared data."""
+        return {}

@@ -1,0 +1,133 @@
+"""Events as per-window ON/OFF count histograms (Maqueda et al., Section 3.1), clipped at a training percentile."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable, MutableMapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, ClassVar
+
+import h5py
+import numpy as np
+
+from evsteer.data.events import EVENT_SCALINGS, event_histograms, scale_counts
+from evsteer.data.frames import crop, sum_resize, to_uint16
+from evsteer.data.representations.base import Representation
+from evsteer.data.settings import PreparationError, positive
+
+if TYPE_CHECKING:
+    from evsteer.data.cache import WindowGrid
+    from evsteer.data.ddd17 import Recording
+    from evsteer.data.settings import RecordingSpec
+
+HIST_BINS = 256  # per-window histogram of count values 0..254, last bin = 255 and above (for the percentile clip)
+
+
+def percentile_from_hist(hist: np.ndarray, q: float, overflow_values: Callable[[], np.ndarray]) -> float:
+    """``np.percentile(values, q)`` (linear) of the non-zero values counted in ``hist`` (bin v = value v, last bin
+    = that value and above; ``overflow_values()`` returns those exactly when the percentile falls among them)."""
+    cumulative = np.cumsum(hist[1:].astype(np.int64))  # cumulative[i]: number of values <= i + 1
+    n = int(cumulative[-1])
+    if n == 0:
+        return 1.0
+    below_overflow = int(cumulative[-2])
+    position = q / 100.0 * (n - 1)
+    low, high = int(np.floor(position)), int(np.ceil(position))
+    overflow = np.sort(overflow_values()) if high >= below_overflow else None
+
+    def value_at(rank: int) -> float:
+        if rank < below_overflow:
+            return float(np.searchsorted(cumulative, rank, side="right") + 1)
+        return float(overflow[rank - below_overflow])
+
+    return value_at(low) + (position - low) * (value_at(high) - value_at(low))
+
+
+def event_clip(caches: list[Path], windows: list[np.ndarray], q: float) -> np.ndarray:
+    """Per-polarity ``q``-th percentile of the non-zero counts of the given windows of each cache file."""
+    hist = np.zeros((2, HIST_BINS), np.int64)
+    for path, w in zip(caches, windows):
+        if len(w):
+            with h5py.File(path, "r") as f:
+                hist += f["count_hist"][:][w].sum(axis=0, dtype=np.int64)
+
+    def overflow_values(polarity: int) -> Callable[[], np.ndarray]:
+        def read() -> np.ndarray:
+            parts = []
+            for path, w in zip(caches, windows):
+                with h5py.File(path, "r") as f:
+                    for s in range(0, len(w), 256):
+                        c = f["counts"][w[s : s + 256]][:, polarity]
+                        parts.append(c[c >= HIST_BINS - 1])
+            return np.concatenate(parts) if parts else np.zeros(0)
+
+        return read
+
+    return np.array([max(1.0, percentile_from_hist(hist[p], q, overflow_values(p))) for p in range(2)])
+
+
+@dataclass(frozen=True)
+class EventCounts(Representation):
+    """Two channels (ON, OFF) of event counts per pixel over each window, summed down to the output size.
+
+    The cache holds the uint16 counts of every window and a histogram of their values, so the percentile clip
+    fitted on the training windows costs one pass over small histograms.
+    """
+
+    percentile: float = 99.98
+    scaling: str = "linear"
+    clip: tuple[float, float] | None = None  # set by ``fitted``
+
+    channels: ClassVar[int] = 2
+    cache_kind: ClassVar[str] = "events"
+    stored: ClassVar[str] = "counts"
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        positive(self.percentile, "preparation.event_percentile")
+        if self.scaling not in EVENT_SCALINGS:
+            raise PreparationError(f"preparation.event_scaling must be one of {', '.join(EVENT_SCALINGS)}, "
+                                   f"got '{self.scaling}'")
+
+    def write_cache(
+        self, rec: Recording, f: h5py.File, grid: WindowGrid, spec: RecordingSpec, timing: MutableMapping[str, float]
+    ) -> None:
+        n = grid.n
+        counts_ds = spec.create_dataset(f, "counts", (n, 2, *spec.output_size), np.uint16)
+        hist_ds = spec.create_dataset(f, "count_hist", (n, 2, HIST_BINS), np.uint32)
+        for start, stop in spec.spans(n):
+            t0 = time.perf_counter()
+            events = rec.events(int(grid.edge(start)), int(grid.edge(stop)))
+            timing["decode"] += time.perf_counter() - t0
+            timing["events"] += len(events)
+            for block in range(start, stop, spec.chunk_windows):  # one HDF5 chunk at a time: small, cache-resident
+                end = min(block + spec.chunk_windows, stop)
+                t1 = time.perf_counter()
+                full = event_histograms(events, grid.edge(np.arange(block, end + 1, dtype=np.int64)))
+                t2 = time.perf_counter()
+                counts = to_uint16(sum_resize(crop(full, spec.crop), spec.output_size))
+                values = np.minimum(counts, HIST_BINS - 1).reshape(end - block, 2, -1)
+                value_hist = np.stack([[np.bincount(v, minlength=HIST_BINS) for v in w] for w in values])
+                t3 = time.perf_counter()
+                counts_ds[block:end] = counts
+                hist_ds[block:end] = value_hist
+                timing["histogram"] += t2 - t1
+                timing["resize"] += t3 - t2
+                timing["write"] += time.perf_counter() - t3
+
+    def input_rows(self, f: h5py.File) -> np.ndarray:
+        return np.arange(len(f["t_end_us"]), dtype=np.intp)[:, None]
+
+    def fitted(self, caches: list[Path], train_windows: list[np.ndarray]) -> EventCounts:
+        clip = event_clip(caches, train_windows, self.percentile)
+        return dataclasses.replace(self, clip=(float(clip[0]), float(clip[1])))
+
+    def scale(self, stored: np.ndarray) -> np.ndarray:
+        if self.clip is None:
+            raise RuntimeError("event counts are scaled by the clip fitted on the training windows: call fitted()")
+        return scale_counts(stored[0], np.array(self.clip), self.scaling)
+
+    def fit_record(self) -> dict:
+        return {"event_clip": None if self.clip is None else list(self.clip)}

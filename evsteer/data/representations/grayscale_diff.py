@@ -1,0 +1,34 @@
+"""The difference of the two latest distinct APS frames before the end of each window, mapped onto [0, 1]."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import h5py
+import numpy as np
+
+from evsteer.data.frames import DIFF_SCALINGS, difference_image
+from evsteer.data.representations.grayscale import Grayscale
+from evsteer.data.settings import PreparationError
+
+
+@dataclass(frozen=True)
+class GrayscaleDiff(Grayscale):
+    """One channel: ``difference_image`` of the latest and the previous distinct frame, each divided by
+    ``full_scale``, with the paper's ``linear`` or the released code's ``log`` scaling. Reads the same cache as
+    ``Grayscale``."""
+
+    scaling: str = "linear"
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.scaling not in DIFF_SCALINGS:
+            raise PreparationError(f"preparation.diff_scaling must be one of {', '.join(DIFF_SCALINGS)}, "
+                                   f"got '{self.scaling}'")
+
+    def input_rows(self, f: h5py.File) -> np.ndarray:
+        return f["frame_index"][:, :2].astype(np.intp)
+
+    def scale(self, stored: np.ndarray) -> np.ndarray:
+        latest, previous = stored.astype(np.float32) / float(self.full_scale)
+        return difference_image(latest, previous, self.scaling)[:, None]

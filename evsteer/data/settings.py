@@ -1,0 +1,143 @@
+"""Validate the ``preparation`` config node and split it into what decides a cache file and what is applied on it."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Mapping
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from evsteer.common import SENSOR_HEIGHT, SENSOR_WIDTH, stable_hash
+from evsteer.data.frames import crop
+from evsteer.data.split import SampleFilter
+
+CACHE_VERSION = 1
+
+
+class PreparationError(ValueError):
+    """A dataset or setting that cannot be turned into samples; the message names what is missing."""
+
+
+def positive(value: object, what: str) -> float:
+    """``value`` as a float, or a PreparationError naming ``what`` unless it is > 0."""
+    if value is None or float(value) <= 0:
+        raise PreparationError(f"{what} must be > 0, got {value}")
+    return float(value)
+
+
+def _probability(value: object, what: str) -> float:
+    if value is None or not 0.0 <= float(value) <= 1.0:
+        raise PreparationError(f"{what} must be a probability in [0, 1], got {value}")
+    return float(value)
+
+
+@dataclass(frozen=True)
+class RecordingSpec:
+    """Everything that decides the content of one recording's cache file (hashed into its key)."""
+
+    source: str  # the representation's cache kind: "events" or "frames"
+    window_us: int
+    crop: tuple[int, int, int, int] | None
+    output_size: tuple[int, int]
+    label_offset_us: int
+    steering_signal: str
+    speed_signal: str
+    read_span_us: int
+    chunk_windows: int
+    compression: str | None
+    compression_level: int | None
+
+    def key(self, recording: Path) -> str:
+        """Changes with any setting, the code's cache version, and the recording's name, size and mtime."""
+        stat = recording.stat()
+        material = {"version": CACHE_VERSION, "spec": asdict(self), "recording": recording.name,
+                    "size": stat.st_size, "mtime_ns": stat.st_mtime_ns}
+        return stable_hash(material)
+
+    def spans(self, n_windows: int) -> Iterator[tuple[int, int]]:
+        """Window ranges read at once: about ``read_span_us`` long, whole chunks, so that writes fill chunks."""
+        per_span = max(1, self.read_span_us // self.window_us)
+        per_span = -(-per_span // self.chunk_windows) * self.chunk_windows
+        for start in range(0, n_windows, per_span):
+            yield start, min(start + per_span, n_windows)
+
+    def create_dataset(self, f: h5py.File, name: str, shape: tuple, dtype: object, **kw: object) -> h5py.Dataset:
+        """A dataset chunked by ``chunk_windows`` rows and compressed as configured."""
+        rows = max(1, min(self.chunk_windows, shape[0])) if shape[0] else self.chunk_windows
+        return f.create_dataset(name, shape, dtype=dtype, chunks=(rows,) + shape[1:], compression=self.compression,
+                                compression_opts=self.compression_level, shuffle=self.compression is not None, **kw)
+
+
+@dataclass(frozen=True)
+class Protocol:
+    """The choices applied on top of the caches: split, filters, label normalisation, augmentation."""
+
+    train_us: int
+    test_us: int
+    guard_us: int
+    val_fraction: float
+    train_filter: SampleFilter
+    eval_filter: SampleFilter
+    trim_sigma: float
+    seed: int
+    mirror: float = 0.0  # probability that a training sample is served left-right mirrored
+
+
+def _guard_us(value: object) -> int:
+    if value is None or float(value) < 0:
+        raise PreparationError(f"preparation.split.guard_s must be >= 0 seconds, got {value}")
+    return int(round(float(value) * 1e6))
+
+
+def _filter(node: Mapping) -> SampleFilter:
+    return SampleFilter(node.get("min_speed_kmh"), node.get("small_angle_deg"),
+                        float(node.get("small_angle_keep", 1.0)))
+
+
+def recording_spec(prep: Mapping, cache_kind: str, window_us: int) -> RecordingSpec:
+    """The cache settings of the ``preparation`` node for a representation's cache kind and window length."""
+    if (prep["label_offset_us"] is None) == (prep["label_offset_windows"] is None):
+        raise PreparationError("set exactly one of preparation.label_offset_us and preparation.label_offset_windows")
+    offset = prep["label_offset_us"]
+    offset = int(offset) if offset is not None else int(prep["label_offset_windows"]) * window_us
+    box = None if prep["crop"] is None else tuple(int(prep["crop"][k]) for k in ("top", "left", "height", "width"))
+    size = tuple(int(v) for v in prep["output_size"])
+    try:
+        crop(np.zeros((SENSOR_HEIGHT, SENSOR_WIDTH), np.uint8), box)
+    except ValueError as exc:
+        raise PreparationError(f"preparation.crop: {exc}") from None
+    in_h, in_w = (SENSOR_HEIGHT, SENSOR_WIDTH) if box is None else box[2:]
+    if len(size) != 2 or not (0 < size[0] <= in_h and 0 < size[1] <= in_w):
+        raise PreparationError(f"preparation.output_size {list(size)} must be 2 positive sizes within the "
+                               f"{in_h} x {in_w} crop")
+    return RecordingSpec(
+        source=cache_kind,
+        window_us=window_us,
+        crop=box,
+        output_size=size,
+        label_offset_us=offset,
+        steering_signal=str(prep["signals"]["steering"]),
+        speed_signal=str(prep["signals"]["speed"]),
+        read_span_us=int(positive(prep["read_span_s"], "preparation.read_span_s") * 1e6),
+        chunk_windows=int(positive(prep["chunk_windows"], "preparation.chunk_windows")),
+        compression=prep["compression"],
+        compression_level=prep.get("compression_level"),
+    )
+
+
+def protocol(prep: Mapping) -> Protocol:
+    """The split, filter, normalisation and augmentation choices of the ``preparation`` node."""
+    split = prep["split"]
+    return Protocol(
+        train_us=int(positive(split["train_s"], "preparation.split.train_s") * 1e6),
+        test_us=int(positive(split["test_s"], "preparation.split.test_s") * 1e6),
+        guard_us=_guard_us(split["guard_s"]),
+        val_fraction=float(split["val_fraction"]),
+        train_filter=_filter(prep["filters"]["train"]),
+        eval_filter=_filter(prep["filters"]["eval"]),
+        trim_sigma=positive(prep["trim_sigma"], "preparation.trim_sigma"),
+        seed=int(prep["seed"]),
+        mirror=_probability(prep["augment"]["mirror"], "preparation.augment.mirror"),
+    )
