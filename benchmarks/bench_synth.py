@@ -43,7 +43,9 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=6.0, help="recording length per condition")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--conditions", nargs="*", default=condition_names())
-    parser.add_argument("--scene", choices=["urban", "rural", "highway"], help="one scene type (default: the seed's pick)")
+    parser.add_argument(
+        "--scene", choices=["urban", "rural", "highway"], help="one scene type (default: the seed's pick)"
+    )
     args = parser.parse_args()
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     spent = defaultdict(float)
@@ -51,16 +53,19 @@ def main() -> None:
         setattr(cls, name, timed(spent, stage, getattr(cls, name)))
     recording.write_recording = timed(spent, "write", recording.write_recording)
 
-    print(f"{'condition':10s} {'rec s':>6s} {'wall s':>7s} {'RTF':>6s} {'Mev/s':>6s} {'km/h':>5s}  "
-          "time share: render / dvs / aps / write / rest")
+    print(
+        f"{'condition':10s} {'rec s':>6s} {'wall s':>7s} {'RTF':>6s} {'Mev/s':>6s} {'km/h':>5s}  "
+        "time share: render / dvs / aps / write / rest"
+    )
     ratios = []
     with tempfile.TemporaryDirectory() as tmp:
         for condition in args.conditions:
             spent.clear()
             path = Path(tmp) / f"{condition}.hdf5"
             start = time.perf_counter()
-            recording.generate_recording(path, condition, args.seconds, args.seed,
-                                         scenes=[args.scene] if args.scene else None)
+            recording.generate_recording(
+                path, condition, args.seconds, args.seed, scenes=[args.scene] if args.scene else None
+            )
             wall = time.perf_counter() - start
             with Recording(path) as rec:
                 n_events = len(rec.events())
@@ -69,10 +74,14 @@ def main() -> None:
             shares = " / ".join(f"{100 * spent[s] / wall:4.1f}%" for s in ("render", "dvs", "aps", "write"))
             ratio = args.seconds / wall
             ratios.append(ratio)
-            print(f"{condition:10s} {args.seconds:6.1f} {wall:7.2f} {ratio:6.2f} {n_events / args.seconds / 1e6:6.3f} "
-                  f"{speed:5.0f}  {shares} / {100 * rest / wall:4.1f}%")
-    print(f"real-time factor (recording s / wall s, baseline = real time 1.0): min {min(ratios):.2f}, "
-          f"geometric mean {np.exp(np.mean(np.log(ratios))):.2f}")
+            print(
+                f"{condition:10s} {args.seconds:6.1f} {wall:7.2f} {ratio:6.2f} {n_events / args.seconds / 1e6:6.3f} "
+                f"{speed:5.0f}  {shares} / {100 * rest / wall:4.1f}%"
+            )
+    print(
+        f"real-time factor (recording s / wall s, baseline = real time 1.0): min {min(ratios):.2f}, "
+        f"geometric mean {np.exp(np.mean(np.log(ratios))):.2f}"
+    )
 
 
 if __name__ == "__main__":

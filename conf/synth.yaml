@@ -1,8 +1,9 @@
 # evsteer-synth: generate a synthetic DDD17-layout dataset (raw rec*.hdf5 + manifest.csv).
-# Physics lives in conf/synth/condition/*.yaml, dataset sizes in conf/synth/preset/*.yaml; the dataset's folder
-# comes from conf/dataset/synthetic.yaml, the same place training and preparation look.
-#   evsteer-synth                                   # default preset into data/synthetic/default
-#   evsteer-synth dataset.preset=smoke dataset.n_jobs=2 preview=true
+# The dataset node (conf/dataset/synthetic.yaml: sizes, the conditions' physics, the folder) is the one training
+# and preparation compose, so this makes exactly the dataset they read.
+#   evsteer-synth                                   # the default size into data/synthetic/default
+#   evsteer-synth dataset.size=smoke dataset.n_jobs=2 preview=true
+#   evsteer-synth dataset.conditions.night.light.headlights=0.05   # a changed parameter: regenerated
 defaults:
   - paths: default
   - dataset: synthetic

@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hydra import compose, initialize_config_dir
 
 from evsteer.data.ddd17 import Recording
 from evsteer.data.synthetic import generate_recording, load_condition
 from evsteer.data.synthetic.aps import window_weights
+from evsteer.data.synthetic.config import condition_names
 from evsteer.data.synthetic.dvs import DvsSensor, log_response
 from evsteer.data.synthetic.render import HEIGHT, WIDTH, shift_rows
 from evsteer.data.synthetic.road import make_road
@@ -55,8 +57,15 @@ def test_recording_decodes_with_real_driving_rates(day_moving):
     assert frames.dtype == np.uint16 and frames.shape[1:] == (HEIGHT, WIDTH)
     assert 38 <= len(frames) <= 41  # 20 fps
     assert np.all(frames % 64 == 0)  # 10-bit ADC codes
-    for name in ("steering_wheel_angle", "vehicle_speed", "accelerator_pedal_position", "brake_pedal_status",
-                 "headlamp_status", "latitude", "longitude"):
+    for name in (
+        "steering_wheel_angle",
+        "vehicle_speed",
+        "accelerator_pedal_position",
+        "brake_pedal_status",
+        "headlamp_status",
+        "latitude",
+        "longitude",
+    ):
         assert name in signals
     t, v = signals["steering_wheel_angle"]
     assert 8 <= len(t) / 2.0 <= 12  # ~10 Hz CAN
@@ -139,7 +148,8 @@ def test_folder_path_gets_recording_name(tmp_path):
         ("day", 0, "seconds must be a positive"),
         ({"base": "day", "light": {"sunshine": 1.0}}, 1.0, "sunshine"),
         ({"base": "day", "scene": {"scenes": ["moon"]}}, 1.0, "unknown scene type 'moon'"),
-        ({"name": "partial"}, 1.0, "condition mapping"),
+        ({"scene": {"texture": 1.0}}, 1.0, r"condition mapping: .*missing"),
+        (3, 1.0, "condition must be a name"),
         ({"base": "day", "scene": {"scenes": []}}, 1.0, "no scene type given"),
     ],
 )
@@ -152,6 +162,21 @@ def test_bad_config_is_a_clear_error(tmp_path, condition, seconds, message):
 def test_condition_mapping_extends_a_named_condition():
     cond = load_condition({"base": "night", "scene": {"texture": 2.5}})
     assert cond.scene.texture == 2.5 and cond.light.ambient == load_condition("night").light.ambient
+
+
+def test_conditions_inherit_from_day_through_the_hydra_defaults_list():
+    day, night = load_condition("day"), load_condition("night")
+    assert night.aps == day.aps and night.scene == day.scene  # night.yaml sets neither
+    assert night.light.ambient < day.light.ambient and night.dvs.shot_noise_hz > day.dvs.shot_noise_hz
+    assert night.dvs.threshold == day.dvs.threshold  # a parameter night.yaml leaves alone
+    assert condition_names() == ["day", "day_sun", "evening", "night"]
+
+
+def test_condition_lookup_leaves_a_running_hydra_alone(tmp_path):
+    (tmp_path / "app.yaml").write_text("value: 1\n")
+    with initialize_config_dir(config_dir=str(tmp_path), version_base="1.3"):
+        assert load_condition("evening").light.lamp_spacing > 0
+        assert compose("app").value == 1
 
 
 @pytest.fixture(scope="module")
@@ -210,8 +235,14 @@ def test_pitch_shifts_the_image_by_whole_and_fractional_rows():
 
 def test_pitching_camera_makes_events_on_the_lane_markings(tmp_path_factory):
     shaken, _, _, _ = record(tmp_path_factory, "day", 1.5, seed=2, speed_kmh=60, scenes=["highway"])
-    still, _, _, _ = record(tmp_path_factory, {"base": "day", "scene": {"pitch_std_deg": 0.0}}, 1.5, seed=2,
-                            speed_kmh=60, scenes=["highway"])
+    still, _, _, _ = record(
+        tmp_path_factory,
+        {"base": "day", "scene": {"pitch_std_deg": 0.0}},
+        1.5,
+        seed=2,
+        speed_kmh=60,
+        scenes=["highway"],
+    )
     assert len(shaken) > 1.05 * len(still)
 
 

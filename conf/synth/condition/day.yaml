@@ -1,6 +1,5 @@
 # Diffuse daylight (overcast or sun high behind clouds): the well-exposed, clean reference condition.
 # Irradiance is in relative units: 1 = diffuse daylight falling on a white horizontal surface.
-name: day
 scene:
   scenes: [urban, rural, highway]  # scene types a recording may drive through (urban has traffic-light stops)
   texture: 1.0      # contrast of asphalt/verge texture (1 = typical worn asphalt, 0 = flat grey)

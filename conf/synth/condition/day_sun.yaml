@@ -4,7 +4,6 @@
 defaults:
   - day
   - _self_
-name: day_sun
 light:
   ambient: 0.5            # skylight only: the sun is low, the sky is clear
   sky: 1.6

@@ -4,7 +4,6 @@
 defaults:
   - day
   - _self_
-name: evening
 light:
   ambient: 0.02
   sky: 0.04               # the sky stays brighter than the ground at dusk

@@ -5,7 +5,6 @@
 defaults:
   - day
   - _self_
-name: night
 light:
   ambient: 0.0008
   sky: 0.0004

@@ -1,21 +1,31 @@
-"""``evsteer-synth``: generate (or reuse) a synthetic dataset preset; prints the manifest's path."""
+"""``evsteer-synth``: make (or reuse) the configured synthetic dataset and print its manifest's path."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import hydra
+from hydra.utils import get_class, instantiate
 from omegaconf import DictConfig
 
+from evsteer.data.synthetic.dataset import SyntheticDataset
 from evsteer.paths import CONF_DIR
-from evsteer.data.synthetic.dataset import ensure_dataset
+
+
+def synthesize(cfg: DictConfig) -> Path:
+    """Manifest of ``cfg.dataset``, made unless complete (``cfg.force``: always), with previews if ``cfg.preview``."""
+    target = cfg.dataset.get("_target_")
+    if not target or not issubclass(get_class(target), SyntheticDataset):
+        raise SystemExit(
+            f"evsteer-synth makes synthetic datasets; dataset={cfg.dataset.name} is not one (_target_: {target})"
+        )
+    dataset = instantiate(cfg.dataset)
+    return dataset.generate(force=bool(cfg.force), preview=bool(cfg.preview))
 
 
 @hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="synth")
 def main(cfg: DictConfig) -> None:
-    if cfg.dataset.kind != "synthetic":
-        raise SystemExit(f"evsteer-synth makes synthetic datasets; dataset={cfg.dataset.name} is of kind {cfg.dataset.kind}")
-    manifest = ensure_dataset(cfg.dataset.root, cfg.dataset.preset, int(cfg.dataset.n_jobs), force=bool(cfg.force),
-                              preview=bool(cfg.preview))
-    print(manifest)
+    print(synthesize(cfg))
 
 
 if __name__ == "__main__":

@@ -1,30 +1,35 @@
-"""Condition and preset configs of the generator: loaded from conf/synth, validated against dataclass schemas.
+"""The generator's config schemas (condition, size) and their validation, with conditions composed by Hydra.
 
-The YAML files are the single source of the parameter values (with their physical meaning); the dataclasses
-only fix names and types, so a misspelt or missing parameter is an error that names the file. A condition file
-may start from another with ``defaults: [<name>, _self_]`` as in Hydra.
+The condition files of conf/synth/condition are the single source of the parameter values (with their physical
+meaning); one may extend another through its Hydra defaults list. The dataset node composes them (see
+conf/dataset/synthetic.yaml); ``load_condition`` composes one by name. The dataclasses only fix names and types, so a
+misspelt or missing parameter is a ValueError that names the condition.
 """
 
 from __future__ import annotations
 
-import hashlib
-import json
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
-from pathlib import Path
+from typing import Any, TypeVar
 
+from hydra import compose, initialize_config_dir
+from hydra.core.global_hydra import GlobalHydra
+from hydra.errors import MissingConfigException
 from omegaconf import MISSING, DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
+from evsteer.data.manifest import SUBSETS
 from evsteer.data.synthetic.aps import ApsParams
 from evsteer.data.synthetic.dvs import DvsParams
 from evsteer.data.synthetic.render import Light
 from evsteer.data.synthetic.road import check_scenes
 from evsteer.paths import CONF_DIR
 
-CONDITION_DIR = CONF_DIR / "synth" / "condition"
-PRESET_DIR = CONF_DIR / "synth" / "preset"
+CONDITION_GROUP = "synth/condition"
 GENERATOR_VERSION = 2  # bump when the generator's output for a given config changes
+
+Schema = TypeVar("Schema")
 
 
 @dataclass
@@ -38,7 +43,6 @@ class SceneParams:
 
 @dataclass
 class Condition:
-    name: str = MISSING
     scene: SceneParams = MISSING
     light: Light = MISSING
     aps: ApsParams = MISSING
@@ -46,71 +50,94 @@ class Condition:
 
 
 @dataclass
-class Preset:
-    name: str = MISSING
+class Size:
+    """How much a synthetic dataset holds: ``recordings_per_subset`` recordings of ``seconds`` per condition."""
+
     seed: int = MISSING
     seconds: float = MISSING
     recordings_per_subset: int = MISSING
     conditions: list[str] = field(default_factory=lambda: MISSING)
 
 
-def condition_names() -> list[str]:
-    return sorted(p.stem for p in CONDITION_DIR.glob("*.yaml"))
-
-
-def _load_yaml(folder: Path, name: str, kind: str) -> DictConfig:
-    path = folder / f"{name}.yaml"
-    if not path.is_file():
-        known = ", ".join(sorted(p.stem for p in folder.glob("*.yaml")))
-        raise ValueError(f"unknown {kind} '{name}' (no {path}; choose from {known})")
-    cfg = OmegaConf.load(path)
-    bases = [b for b in cfg.pop("defaults", []) if b != "_self_"]
-    merged = OmegaConf.merge(*(_load_yaml(folder, b, kind) for b in bases), cfg) if bases else cfg
-    return merged
-
-
-def _validate(schema: type, cfg, source: str):
+@contextmanager
+def _hydra_on_conf_dir() -> Iterator[GlobalHydra]:
+    """Hydra initialised on conf/ for ``compose``; a running app's global Hydra is put aside and restored."""
+    running = GlobalHydra.instance().hydra if GlobalHydra.instance().is_initialized() else None
+    GlobalHydra.instance().clear()
     try:
-        merged = OmegaConf.merge(OmegaConf.structured(schema), cfg)
-        return OmegaConf.to_object(merged)
+        with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+            yield GlobalHydra.instance()
+    finally:
+        if running is not None:
+            GlobalHydra.instance().clear()
+            GlobalHydra.instance().initialize(running)
+
+
+def compose_config(config_name: str, overrides: Sequence[str] = ()) -> DictConfig:
+    """``hydra.compose`` of ``config_name`` (e.g. ``"synth"``, ``"train"``) from conf/ with command-line overrides."""
+    with _hydra_on_conf_dir():
+        return compose(config_name, overrides=list(overrides))
+
+
+def condition_names() -> list[str]:
+    """The condition configs of conf/synth/condition."""
+    with _hydra_on_conf_dir() as gh:
+        return gh.config_loader().get_group_options(CONDITION_GROUP)
+
+
+def condition_config(name: str) -> DictConfig:
+    """The composed (defaults-list inheritance applied) config of the condition called ``name``."""
+    try:
+        cfg = compose_config(f"{CONDITION_GROUP}/{name}")
+    except MissingConfigException:
+        known = ", ".join(condition_names())
+        raise ValueError(
+            f"unknown condition '{name}' (no {CONDITION_GROUP}/{name}.yaml; choose from {known})"
+        ) from None
+    return OmegaConf.create(OmegaConf.to_container(OmegaConf.select(cfg, CONDITION_GROUP.replace("/", "."))))
+
+
+def validate(schema: type[Schema], cfg: Any, source: str) -> Schema:
+    """``cfg`` as a ``schema`` object; an unknown, missing or mistyped key is a ValueError naming ``source``."""
+    try:
+        return OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(schema), cfg))
     except OmegaConfBaseException as exc:
-        raise ValueError(f"{source}: invalid {schema.__name__.lower()} config: {exc}".splitlines()[0]) from None
+        where = f" (at {exc.full_key})" if getattr(exc, "full_key", None) else ""
+        reason = str(exc).splitlines()[0]
+        raise ValueError(f"{source}: invalid {schema.__name__.lower()} config: {reason}{where}") from None
 
 
-def condition_config(condition: str | Mapping) -> DictConfig:
-    """Plain config of a condition: a name in conf/synth/condition, or a mapping (``base: <name>`` to extend one)."""
+def validate_condition(cfg: Any, source: str) -> Condition:
+    """A composed condition config (a mapping) as a checked ``Condition``."""
+    cond = validate(Condition, cfg, source)
+    check_scenes(cond.scene.scenes, source)
+    return cond
+
+
+def validate_size(cfg: Any, source: str, conditions: Sequence[str]) -> Size:
+    """A size definition as a checked ``Size`` whose conditions are lighting subsets among ``conditions``."""
+    size = validate(Size, cfg, source)
+    if size.seconds <= 0 or size.recordings_per_subset < 1:
+        raise ValueError(f"{source}: seconds must be > 0 and recordings_per_subset >= 1")
+    if len(set(size.conditions)) != len(size.conditions):
+        raise ValueError(f"{source}: a condition is listed twice in {size.conditions}")
+    for c in size.conditions:
+        if c not in SUBSETS:
+            raise ValueError(f"{source}: condition '{c}' is not a lighting subset ({', '.join(SUBSETS)})")
+        if c not in conditions:
+            raise ValueError(f"{source}: condition '{c}' is not configured (have {', '.join(conditions)})")
+    return size
+
+
+def load_condition(condition: str | Mapping | Condition) -> Condition:
+    """A validated condition: a name of conf/synth/condition, a mapping of parameters (``base: <name>`` to extend a
+    named one), or a ``Condition`` (returned as is). Unknown names, unknown or missing parameters raise ValueError."""
+    if isinstance(condition, Condition):
+        return condition
     if isinstance(condition, str):
-        return _load_yaml(CONDITION_DIR, condition, "condition")
+        return validate_condition(condition_config(condition), f"condition '{condition}'")
     if not isinstance(condition, Mapping | DictConfig):
         raise ValueError(f"condition must be a name or a mapping, got {type(condition).__name__}")
     cfg = OmegaConf.create(dict(condition))
     base = cfg.pop("base", None)
-    return OmegaConf.merge(condition_config(base), cfg) if base else cfg
-
-
-def load_condition(condition: str | Mapping) -> Condition:
-    """Validated condition (unknown names, unknown or missing parameters raise ValueError)."""
-    source = condition if isinstance(condition, str) else "condition mapping"
-    cond = _validate(Condition, condition_config(condition), str(source))
-    check_scenes(cond.scene.scenes, str(source))
-    return cond
-
-
-def load_preset(name: str) -> Preset:
-    preset = _validate(Preset, _load_yaml(PRESET_DIR, name, "preset"), str(PRESET_DIR / f"{name}.yaml"))
-    if preset.seconds <= 0 or preset.recordings_per_subset < 1:
-        raise ValueError(f"{PRESET_DIR / name}.yaml: seconds must be > 0 and recordings_per_subset >= 1")
-    return preset
-
-
-def dataset_config(preset: str) -> dict:
-    """Everything that determines a dataset's bytes: generator version, preset, and each condition used."""
-    p = load_preset(preset)
-    conditions = {c: OmegaConf.to_container(condition_config(c), resolve=True) for c in p.conditions}
-    for c in p.conditions:
-        load_condition(c)  # validate
-    return {"version": GENERATOR_VERSION, "preset": OmegaConf.to_container(OmegaConf.structured(p)), "conditions": conditions}
-
-
-def config_hash(config: Mapping) -> str:
-    return hashlib.sha256(json.dumps(config, sort_keys=True).encode()).hexdigest()[:16]
+    return validate_condition(OmegaConf.merge(condition_config(base), cfg) if base else cfg, "condition mapping")

@@ -108,7 +108,9 @@ class DvsSensor:
         spacing = b * dt
         ready = (self.last_t[idx] + refr - t0) / dt
         with np.errstate(divide="ignore", invalid="ignore"):
-            k_first = np.where(moving, np.ceil((ready - a) / np.where(moving, b, 1.0)), np.where(ready <= 1.0, n, n + 1))
+            k_first = np.where(
+                moving, np.ceil((ready - a) / np.where(moving, b, 1.0)), np.where(ready <= 1.0, n, n + 1)
+            )
             step = np.where(spacing > 0, np.ceil(refr / np.where(spacing > 0, spacing, 1.0)), 1.0)
         k_first = np.maximum(k_first, 1).astype(np.int64)
         step = np.maximum(step, 1).astype(np.int64)

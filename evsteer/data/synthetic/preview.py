@@ -11,6 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from evsteer.common import atomic_path  # noqa: E402
 from evsteer.data.ddd17 import Recording  # noqa: E402
 from evsteer.data.synthetic.render import HEIGHT, WIDTH  # noqa: E402
 
@@ -52,8 +53,9 @@ def write_preview(recording: str | os.PathLike, png: str | os.PathLike | None = 
     axes[2].legend(loc="upper right", fontsize=8)
     fig.suptitle(recording.name)
     fig.tight_layout()
-    tmp = png.with_name(f".{png.name}.{os.getpid()}.tmp.png")
-    fig.savefig(tmp, dpi=80)
-    plt.close(fig)
-    os.replace(tmp, png)
+    try:
+        with atomic_path(png) as tmp:  # keeps the suffix, by which savefig picks the format
+            fig.savefig(tmp, dpi=80)
+    finally:
+        plt.close(fig)
     return png

@@ -16,9 +16,10 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from evsteer.common import atomic_path
 from evsteer.data.ddd17 import EVENT_DTYPE, ClockModel, write_recording
 from evsteer.data.synthetic.aps import ApsSensor, window_weights
-from evsteer.data.synthetic.config import load_condition
+from evsteer.data.synthetic.config import Condition, load_condition
 from evsteer.data.synthetic.dvs import DvsSensor
 from evsteer.data.synthetic.render import HEIGHT, WIDTH, Renderer
 from evsteer.data.synthetic.road import SCENE_TYPES, check_scenes, make_road
@@ -37,23 +38,18 @@ def recording_name(seed: int) -> str:
     return f"rec{UNIX_START + 1000 * seed}.hdf5"
 
 
-def temporary_path(path: Path) -> Path:
-    """Where a recording is written before it is renamed to ``path`` (never matches ``rec*.hdf5``)."""
-    return path.with_name(f".{path.name}.{os.getpid()}.tmp")
-
-
 def _check_args(condition, seconds, seed) -> None:
     if not isinstance(seconds, int | float) or not math.isfinite(seconds) or seconds <= 0:
         raise ValueError(f"seconds must be a positive number of seconds, got {seconds!r}")
     if not isinstance(seed, int | np.integer) or not 0 <= seed < MAX_SEED:
         raise ValueError(f"seed must be an integer in [0, {MAX_SEED}), got {seed!r}")
-    if not isinstance(condition, str | Mapping):
-        raise ValueError(f"condition must be a name or a mapping of parameters, got {type(condition).__name__}")
+    if not isinstance(condition, str | Mapping | Condition):
+        raise ValueError(f"condition must be a name, a mapping or a Condition, got {type(condition).__name__}")
 
 
 def generate_recording(
     path: str | os.PathLike,
-    condition: str | Mapping,
+    condition: str | Mapping | Condition,
     seconds: float,
     seed: int,
     *,
@@ -69,7 +65,8 @@ def generate_recording(
     """Write one raw DDD17-layout recording of ``seconds`` under ``condition`` and return its path.
 
     ``path`` is the file, or an existing folder to write ``recording_name(seed)`` into. ``condition`` is a name
-    (day, day_sun, evening, night) or a mapping of condition parameters (``base: <name>`` plus overrides).
+    (day, day_sun, evening, night), a mapping of condition parameters (``base: <name>`` plus overrides) or a
+    ``Condition``.
     ``speed_kmh`` drives at a fixed speed without stops; ``texture`` and ``scenes`` override the condition's scene.
     Renders happen at clip(render_hz_min + render_hz_per_mps * speed, ..., render_hz_max) Hz.
     """
@@ -93,29 +90,59 @@ def generate_recording(
     device_start = int(rngs[0].integers(5_000_000, 500_000_000))
     unix_us = (UNIX_START + 1000 * int(seed)) * 1_000_000
     clock = ClockModel(offset_us=unix_us - device_start)
-    events, frames, frame_times = _simulate(cond, renderer, traj, pitch, seconds, device_start, rngs[4], rngs[5],
-                                            (render_hz_min, render_hz_per_mps, render_hz_max),
-                                            tqdm(total=round(seconds, 1), unit="s", desc=path.name, position=position,
-                                                 leave=False, disable=not progress, bar_format=BAR))
+    events, frames, frame_times = _simulate(
+        cond,
+        renderer,
+        traj,
+        pitch,
+        seconds,
+        device_start,
+        rngs[4],
+        rngs[5],
+        (render_hz_min, render_hz_per_mps, render_hz_max),
+        tqdm(
+            total=round(seconds, 1),
+            unit="s",
+            desc=path.name,
+            position=position,
+            leave=False,
+            disable=not progress,
+            bar_format=BAR,
+        ),
+    )
     signals = vehicle_signals(traj, seconds, device_start, clock, cond.light.headlights > 0, rngs[0])
-    tmp = temporary_path(path)
-    try:
-        write_recording(tmp, events, frames=frames, frame_times=frame_times, signals=signals, clock=clock, seed=int(seed))
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    with atomic_path(path) as tmp:
+        write_recording(
+            tmp, events, frames=frames, frame_times=frame_times, signals=signals, clock=clock, seed=int(seed)
+        )
     return path
 
 
-def _simulate(cond, renderer: Renderer, traj, pitch: np.ndarray, seconds: float, device_start: int, aps_rng, dvs_rng, render_rate, bar):
+def _simulate(
+    cond,
+    renderer: Renderer,
+    traj,
+    pitch: np.ndarray,
+    seconds: float,
+    device_start: int,
+    aps_rng,
+    dvs_rng,
+    render_rate,
+    bar,
+):
     """Run renderer, DVS and APS over the drive; returns (event chunks, frames, (N, 4) frame times)."""
     hz_min, hz_per_mps, hz_max = render_rate
     end_us = int(round(seconds * 1e6))
 
     def render(t_us: int) -> np.ndarray:
         s = traj.at(t_us * 1e-6)
-        return renderer.render(float(s["x"]), float(s["y"]), float(s["psi"]), float(s["station"]),
-                               float(np.interp(t_us * 1e-6, traj.t, pitch)))
+        return renderer.render(
+            float(s["x"]),
+            float(s["y"]),
+            float(s["psi"]),
+            float(s["station"]),
+            float(np.interp(t_us * 1e-6, traj.t, pitch)),
+        )
 
     image = render(0)
     dvs = DvsSensor(cond.dvs, dvs_rng, image, device_start)

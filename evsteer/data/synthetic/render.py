@@ -16,9 +16,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from evsteer.common import SENSOR_HEIGHT as HEIGHT
+from evsteer.common import SENSOR_WIDTH as WIDTH
 from evsteer.data.synthetic.road import DS, OBJECT_KINDS, Road
 
-WIDTH, HEIGHT = 346, 260
 Z_MAX = 250.0  # m, farthest ground distance rendered
 OBJECT_Z_MAX = 130.0  # m, farthest roadside object drawn
 TEX_CELL = 0.08  # m, finest texture cell
@@ -100,8 +101,14 @@ def shift_rows(image: np.ndarray, rows: float) -> np.ndarray:
 class Renderer:
     """Renders irradiance images (float32, HEIGHT x WIDTH) of one road under one light."""
 
-    def __init__(self, road: Road, light: Light, rng: np.random.Generator, texture: float = 1.0,
-                 camera: CameraParams = CameraParams()):
+    def __init__(
+        self,
+        road: Road,
+        light: Light,
+        rng: np.random.Generator,
+        texture: float = 1.0,
+        camera: CameraParams = CameraParams(),
+    ):
         self.road, self.light, self.camera = road, light, camera
         self.texture = texture
         self.fx = (WIDTH / 2) / np.tan(np.radians(camera.hfov_deg) / 2)
@@ -131,7 +138,9 @@ class Renderer:
         self.tex_mask_r = (sizes_r[lr] - 1).astype(np.int32)[:, None]
         self.tex_stride = sizes_r[lr][:, None]
         self.inv_width_px = (1.0 / self.width_px).astype(np.float32)[:, None]
-        self.line_reach = ((LINE + self.width_px) / 2).astype(np.float32)[:, None]  # |offset| where a line starts to cover
+        self.line_reach = ((LINE + self.width_px) / 2).astype(np.float32)[
+            :, None
+        ]  # |offset| where a line starts to cover
         self.line_cap = np.minimum(1.0, LINE / self.width_px).astype(np.float32)[:, None]
         self.half_road = np.float32(road.lane_width + 0.6)
         self._light_map()
@@ -154,7 +163,9 @@ class Renderer:
             # shadows of trees and poles: the object's footprint stretched away from the sun, across the road
             tan_el = np.tan(np.radians(max(light.sun_elevation_deg, 2.0)))
             az = np.radians(light.sun_azimuth_deg)
-            for s_o, lat, w, h, kind in zip(road.obj_s, road.obj_lat, road.obj_width, road.obj_height, road.obj_kind):
+            for s_o, lat, w, h, kind in zip(
+                road.obj_s, road.obj_lat, road.obj_width, road.obj_height, road.obj_kind, strict=True
+            ):
                 if OBJECT_KINDS[kind] not in ("tree", "pole", "building", "lamp"):
                     continue
                 length = h / tan_el
@@ -184,20 +195,24 @@ class Renderer:
         light, fx = self.light, self.fx
         rows = np.arange(HEIGHT)[:, None]
         above = np.clip((self.v_horizon - rows) / fx, 0, None)
-        self.sky = np.broadcast_to((light.sky * (1.0 - 0.5 * np.tanh(3 * above))).astype(np.float32), (HEIGHT, WIDTH)).copy()
+        self.sky = np.broadcast_to(
+            (light.sky * (1.0 - 0.5 * np.tanh(3 * above))).astype(np.float32), (HEIGHT, WIDTH)
+        ).copy()
         # headlight beam: static in the image, on the ground rows (irradiance ~ 1/z^2, cone ~ 25 deg wide)
         xs = (np.arange(WIDTH) - self.cx) / fx
         z = self.z[:, None]
-        beam = np.exp(-((xs[None, :] - 0.05) / 0.35) ** 2) * np.exp(-np.clip(z - 60, 0, None) / 20)
+        beam = np.exp(-(((xs[None, :] - 0.05) / 0.35) ** 2)) * np.exp(-np.clip(z - 60, 0, None) / 20)
         self.headlight = (light.headlights * 100.0 * beam / np.maximum(z, 4.0) ** 2).astype(np.float32)
         # sun sprites, three image widths wide so they can slide by the heading
         self.sun_row = self.v_horizon - fx * np.tan(np.radians(light.sun_elevation_deg))
         u = (np.arange(3 * WIDTH) - 1.5 * WIDTH)[None, :]
         d2 = (u**2 + (rows - self.sun_row) ** 2) / fx**2
         width = np.radians(light.glare_width_deg)
-        self.glare_sprite = (light.glare * (np.exp(-d2 / (2 * (width / 15) ** 2)) + 0.01 * np.exp(-d2 / (2 * width**2)))).astype(np.float32)
+        self.glare_sprite = (
+            light.glare * (np.exp(-d2 / (2 * (width / 15) ** 2)) + 0.01 * np.exp(-d2 / (2 * width**2)))
+        ).astype(np.float32)
         g = rows[self.ground_rows] - self.v_horizon
-        lobe = np.exp(-(u / (0.12 * fx + 0.8 * g)) ** 2) * np.exp(-g / (0.25 * fx))
+        lobe = np.exp(-((u / (0.12 * fx + 0.8 * g)) ** 2)) * np.exp(-g / (0.25 * fx))
         self.specular_sprite = (1.0 + light.specular * lobe).astype(np.float32)
 
     # ------------------------------------------------------------------ per render
@@ -235,11 +250,19 @@ class Renderer:
         abs_r = np.abs(r)
         on_road = np.clip((self.half_road - abs_r) * inv_w + 0.5, 0.0, 1.0)
         k = np.float32(self.texture)
-        albedo = np.maximum((VERGE + on_road * (ASPHALT - VERGE)) * (1 + k * tex * (VERGE_TEX + on_road * (ASPHALT_TEX - VERGE_TEX))), 0.01)
+        albedo = np.maximum(
+            (VERGE + on_road * (ASPHALT - VERGE)) * (1 + k * tex * (VERGE_TEX + on_road * (ASPHALT_TEX - VERGE_TEX))),
+            0.01,
+        )
         # markings: solid edge lines and a dashed centre line, coverage from the pixel footprint
         edge = np.clip((self.line_reach - np.abs(abs_r - road.lane_width)) * inv_w, 0.0, self.line_cap)
         lo, hi = along - self.footprint_along / 2, along + self.footprint_along / 2
-        covered = np.floor(hi / DASH_PERIOD) * DASH + np.minimum(hi % DASH_PERIOD, DASH) - np.floor(lo / DASH_PERIOD) * DASH - np.minimum(lo % DASH_PERIOD, DASH)
+        covered = (
+            np.floor(hi / DASH_PERIOD) * DASH
+            + np.minimum(hi % DASH_PERIOD, DASH)
+            - np.floor(lo / DASH_PERIOD) * DASH
+            - np.minimum(lo % DASH_PERIOD, DASH)
+        )
         duty = (covered / self.footprint_along).astype(np.float32)[:, None]
         middle = np.clip((self.line_reach - abs_r) * inv_w, 0.0, self.line_cap) * duty
         albedo += (MARKING - albedo) * np.maximum(edge, middle)
@@ -298,12 +321,14 @@ class Renderer:
             rows = (np.arange(r0, r1) - v0) / (v1 - v0)  # 0 at the top, 1 at the ground
             cols = (np.arange(c0, c1) + 0.5 - u0) / (u1 - u0)
             if kind == building_kind:
-                windows = ((rows[:, None] * road.obj_height[i] / 3.0) % 1 < 0.5) & ((cols[None, :] * road.obj_width[i] / 2.5 + self.obj_phase[i]) % 1 < 0.45)
+                windows = ((rows[:, None] * road.obj_height[i] / 3.0) % 1 < 0.5) & (
+                    (cols[None, :] * road.obj_width[i] / 2.5 + self.obj_phase[i]) % 1 < 0.45
+                )
                 windows &= rows[:, None] < 0.85
                 value[windows] = 0.08 * lit + light.windows * (self.obj_lit[i] < 0.5)
             elif kind == tree_kind:
                 trunk = (rows[:, None] > 0.6) & (np.abs(cols[None, :] - 0.5) > 0.1)
-                value *= (0.7 + 0.6 * ((rows[:, None] * 7 + cols[None, :] * 5 + self.obj_phase[i]) % 1))
+                value *= 0.7 + 0.6 * ((rows[:, None] * 7 + cols[None, :] * 5 + self.obj_phase[i]) % 1)
                 value[trunk] = image[r0:r1, c0:c1][trunk]
             elif kind == lamp_kind:
                 head = rows < 0.06

@@ -70,7 +70,9 @@ def _curvature_profile(length: float, scene: str, rng: np.random.Generator) -> n
             turn = rng.uniform(0.35, 1.6)  # rad of heading change: bends to right-angle turns
             arc = max(radius * turn, 10.0)
             ramp = min(0.3 * arc, 30.0 + radius * 0.05)
-            shape = np.concatenate([np.linspace(0, 1, int(ramp / DS)), np.ones(int(arc / DS)), np.linspace(1, 0, int(ramp / DS))])
+            shape = np.concatenate(
+                [np.linspace(0, 1, int(ramp / DS)), np.ones(int(arc / DS)), np.linspace(1, 0, int(ramp / DS))]
+            )
             seg = sign * shape / radius
         else:
             seg = np.zeros(int(rng.uniform(*straights) / DS))
@@ -79,7 +81,9 @@ def _curvature_profile(length: float, scene: str, rng: np.random.Generator) -> n
     return k
 
 
-def make_road(length: float, scenes: list[str], rng: np.random.Generator, lane_width: float = 3.5, lamp_spacing: float = 0.0) -> Road:
+def make_road(
+    length: float, scenes: list[str], rng: np.random.Generator, lane_width: float = 3.5, lamp_spacing: float = 0.0
+) -> Road:
     """A road of ``length`` metres through the given scene types, in order, each stretch in proportion to its cruise
     speed (so a drive spends about equal time in each).
 
@@ -91,7 +95,7 @@ def make_road(length: float, scenes: list[str], rng: np.random.Generator, lane_w
     bounds = np.rint(np.r_[0, np.cumsum(speeds)] / speeds.sum() * n).astype(int)
     k, cruise = np.zeros(n), np.zeros(n)
     stops, obj = [], []
-    for scene, a, b in zip(scenes, bounds[:-1], bounds[1:]):
+    for scene, a, b in zip(scenes, bounds[:-1], bounds[1:], strict=True):
         v_kmh, _, _, _, stop_gap, spacing, building_share = SCENE_TYPES[scene]
         k[a:b] = _curvature_profile((b - a) * DS, scene, rng)[: b - a]
         cruise[a:b] = v_kmh
@@ -135,7 +139,20 @@ def make_road(length: float, scenes: list[str], rng: np.random.Generator, lane_w
     ox = x[io] - np.sin(theta[io]) * o[:, 1]
     oy = y[io] + np.cos(theta[io]) * o[:, 1]
     return Road(
-        s=np.arange(n) * DS, x=x, y=y, theta=theta, k=k, cruise_kmh=cruise, stops=np.array(stops),
-        lane_width=lane_width, obj_s=o[:, 0], obj_lat=o[:, 1], obj_width=o[:, 2], obj_height=o[:, 3],
-        obj_albedo=o[:, 4], obj_kind=o[:, 5].astype(np.int64), obj_x=ox, obj_y=oy,
+        s=np.arange(n) * DS,
+        x=x,
+        y=y,
+        theta=theta,
+        k=k,
+        cruise_kmh=cruise,
+        stops=np.array(stops),
+        lane_width=lane_width,
+        obj_s=o[:, 0],
+        obj_lat=o[:, 1],
+        obj_width=o[:, 2],
+        obj_height=o[:, 3],
+        obj_albedo=o[:, 4],
+        obj_kind=o[:, 5].astype(np.int64),
+        obj_x=ox,
+        obj_y=oy,
     )

@@ -21,9 +21,17 @@ def _sample_times(seconds: float, rate_hz: float, rng: np.random.Generator) -> n
     return np.sort(np.clip(t[t < seconds], 0, seconds))
 
 
-def vehicle_signals(traj: Trajectory, seconds: float, device_start_us: int, clock: ClockModel, headlamps: bool,
-                    rng: np.random.Generator, driver: DriverParams = DriverParams()) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """name -> (host µs, value) for the recording's CAN signals."""
+def vehicle_signals(
+    traj: Trajectory,
+    seconds: float,
+    device_start_us: int,
+    clock: ClockModel,
+    headlamps: bool,
+    rng: np.random.Generator,
+    driver: DriverParams | None = None,
+) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """name -> (host µs, value) for the recording's CAN signals (``driver``: default ``DriverParams()``)."""
+    driver = DriverParams() if driver is None else driver
 
     def host(t: np.ndarray) -> np.ndarray:
         return clock.to_host(device_start_us + np.rint(t * 1e6).astype(np.int64))

@@ -62,8 +62,13 @@ def speed_limits(road: Road, params: DriverParams) -> np.ndarray:
     return v
 
 
-def drive(road: Road, seconds: float, rng: np.random.Generator, params: DriverParams = DriverParams(),
-          speed_kmh: float | None = None) -> Trajectory:
+def drive(
+    road: Road,
+    seconds: float,
+    rng: np.random.Generator,
+    params: DriverParams = DriverParams(),
+    speed_kmh: float | None = None,
+) -> Trajectory:
     """Simulate the car along ``road`` for ``seconds``; ``speed_kmh`` fixes the speed (and skips stops)."""
     n = int(round(seconds * SIM_HZ)) + 1
     dt = 1.0 / SIM_HZ
@@ -115,8 +120,15 @@ def drive(road: Road, seconds: float, rng: np.random.Generator, params: DriverPa
     return Trajectory(t=t, x=x, y=y, psi=psi, v=v, accel=a, delta=d, station=s, steering_ratio=params.steering_ratio)
 
 
-def body_pitch(t: np.ndarray, v: np.ndarray, rng: np.random.Generator, std_deg: float, hz: float,
-               damping: float = 0.3, ref_mps: float = 50 / 3.6) -> np.ndarray:
+def body_pitch(
+    t: np.ndarray,
+    v: np.ndarray,
+    rng: np.random.Generator,
+    std_deg: float,
+    hz: float,
+    damping: float = 0.3,
+    ref_mps: float = 50 / 3.6,
+) -> np.ndarray:
     """Pitch of the car body (deg, nose up) at times ``t``: the suspension's pitch mode (a damped oscillator at
     ``hz``) driven by road unevenness, with a standard deviation of ``std_deg`` at ``ref_mps`` that grows with the
     square root of the speed (none standing still). The camera pitches with the body, so every horizontal edge,
