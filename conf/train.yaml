@@ -6,19 +6,19 @@ defaults:
   - dataset: synthetic
   - subset: day_sun
   - modality: events        # modality.window_ms sets the integration time T
-  - preparation: default
+  - preparation: cpu         # paper (the paper's protocol), released (the authors' code), cpu (ours)
   - model: resnet50
   - init: random            # init=imagenet for the paper's pretrained ResNets (needs the weights, see README)
   - loss: mse
   - trainer: default
   - callbacks: default
   - logger: mlflow
-  - preset: cpu             # smoke (CI, ~1 min), cpu (the 2-core machine), paper (full protocol, GPU)
+  - preset: cpu             # the budget: smoke (CI, ~1 min), cpu (the 2-core machine), paper (a GPU)
   - table: null             # set by the paper-table sweeps (evsteer-reproduce)
 
 seed: 0
 ckpt_path: null             # resume from this checkpoint (<run dir>/checkpoints/last.ckpt); new checkpoints go beside it
-preset: null                # the preset's name, set by the preset
+preset: ${hydra:runtime.choices.preset}  # the budget's name, for run names and tags
 
 data:
   batch_size: 32
@@ -39,6 +39,8 @@ scheduler:
 scheduler_interval: step
 
 hydra:
+  searchpath:  # experiments/table/ is the `table` group (the paper tables)
+    - file://${project_root:}/experiments
   run:
     dir: ${paths.root_dir}/outputs/train/${now:%Y-%m-%d}/${now:%H-%M-%S-%f}
   sweep:

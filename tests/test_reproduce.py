@@ -31,7 +31,7 @@ def test_smoke_table_runs_writes_its_table_and_resumes_without_retraining(tmp_pa
     assert all(r.info.status == "FINISHED" and r.data.tags["table"] == "table1" for r in runs)
     table = (tmp_path / "results" / "table1.md").read_text()
     assert "| 10 ms |" in table and "0.790" in table and table.count("missing") == 6  # 25, 100, 200 ms not run
-    assert "Training preset: smoke" in table and "dataset preset smoke" in table
+    assert "Training preset: smoke" in table and "size smoke)" in table
     assert (tmp_path / "results" / "fig7_rmse_vs_integration_time.png").stat().st_size > 10_000
 
     second = reproduce(tmp_path)  # e.g. after an interruption: every cell already has a finished run

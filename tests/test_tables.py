@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import csv
+import itertools
 import time
 
 import numpy as np
 import pytest
 from hydra import compose, initialize_config_dir
-from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from mlflow.tracking import MlflowClient
 
@@ -18,30 +18,36 @@ from evsteer.paths import CONF_DIR
 from evsteer.tables.aggregate import collect
 from evsteer.tables.figures import figure6, figure7, figure8, relative_error_by_angle
 from evsteer.tables.render import render_markdown, write_table
-from evsteer.tables.spec import TABLES, load_table_spec
+from evsteer.tables.spec import load_table_spec, table_names
 
 EXPECTED = {
     "table1": {(t, "events") for t in ("10", "25", "50", "100", "200")},
-    **{f"table{n}": {(m, x) for m in ("resnet18", "resnet50") for x in ("grayscale", "diff", "events")} for n in range(2, 6)},
+    **{f"table{n}": {(m, x) for m in ("resnet18", "resnet50") for x in ("grayscale", "diff", "events")}
+       for n in range(2, 6)},
     "table6": {(a, "all") for a in ("bojarski", "cnn_lstm", "resnet18", "resnet50_imagenet", "resnet50_random")},
 }
 SUBSETS = {"table1": "day_sun", "table2": "day", "table3": "day_sun", "table4": "evening", "table5": "night",
            "table6": "all"}
 
 
+def grid(overrides: list[str]) -> list[list[str]]:
+    """The jobs of a basic-sweeper multirun: one per combination of the sweep overrides' values."""
+    choices = [[f"{o.get_key_element()}={v}" for v in o.sweep_string_iterator()] if o.is_sweep_override()
+               else [o.input_line] for o in OverridesParser.create().parse_overrides(overrides)]
+    return [list(job) for job in itertools.product(*choices)]
+
+
 def sweep_jobs(table: str, extra: tuple[str, ...] = ()) -> list:
-    """Compose every job of a table's multirun exactly as Hydra's basic sweeper expands it."""
+    """Compose every job of a table's multirun: its grid (hydra.sweeper.params), where ``extra`` replaces or adds
+    keys, as on the command line."""
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
         cfg = compose("train", overrides=[f"table={table}"], return_hydra_config=True)
-        params = [f"{k}={v}" for k, v in cfg.hydra.sweeper.params.items()]
-        parser = OverridesParser.create()
-        swept = {o.key_or_group for o in parser.parse_overrides(list(extra))}
-        params = [p for p in params if p.split("=")[0].lstrip("+") not in swept]
-        batches = BasicSweeper.split_arguments(parser.parse_overrides(params + list(extra)), max_batch_size=None)
-        return [compose("train", overrides=[f"table={table}", *job]) for batch in batches for job in batch]
+        swept = {o.key_or_group for o in OverridesParser.create().parse_overrides(list(extra))}
+        params = [f"{k}={v}" for k, v in cfg.hydra.sweeper.params.items() if k.lstrip("+") not in swept]
+        return [compose("train", overrides=[f"table={table}", *job]) for job in grid(params + list(extra))]
 
 
-@pytest.mark.parametrize("table", TABLES)
+@pytest.mark.parametrize("table", table_names())
 def test_each_table_sweeps_exactly_its_cells(table):
     jobs = sweep_jobs(table)
     cells = [(str(j.table.row), str(j.table.column)) for j in jobs]
@@ -49,6 +55,14 @@ def test_each_table_sweeps_exactly_its_cells(table):
     assert {j.subset.name for j in jobs} == {SUBSETS[table]}
     spec = load_table_spec(table)
     assert set(spec.cells) == EXPECTED[table] and set(spec.paper) == EXPECTED[table]
+
+
+def test_the_tables_are_the_table_files_without_their_bases():
+    assert table_names() == tuple(sorted(EXPECTED))
+    with pytest.raises(ValueError, match=r"table9: no such table \(tables: table1, table2, .*table6\)"):
+        load_table_spec("table9")
+    with pytest.raises(ValueError, match="_subset_grid: no such table"):
+        load_table_spec("_subset_grid")
 
 
 def test_table_contents_match_the_paper_protocol():
@@ -68,7 +82,8 @@ def test_table_contents_match_the_paper_protocol():
 
 def test_seeds_and_overrides_multiply_and_replace_the_grid():
     jobs = sweep_jobs("table1", ("seed=0,1,2", "modality.window_ms=10,50"))
-    assert len(jobs) == 6 and {(j.modality.window_ms, j.seed) for j in jobs} == {(t, s) for t in (10, 50) for s in range(3)}
+    assert len(jobs) == 6
+    assert {(j.modality.window_ms, j.seed) for j in jobs} == {(t, s) for t in (10, 50) for s in range(3)}
     assert seed_override("3") == "seed=0,1,2" and seed_override("0,4") == "seed=0,4"
     with pytest.raises(ValueError, match="seeds=x"):
         seed_override("x")
@@ -119,7 +134,8 @@ def test_aggregation_takes_the_latest_complete_sweep_and_ignores_failed_and_dupl
     assert result.sweep_id == "old" and result.complete
     cell = result.cells[("50", "events")]
     assert cell.seeds == ["0", "1"]  # one run per seed, never duplicated
-    assert cell.mean("eva") == pytest.approx((0.52 + 0.9) / 2) and cell.std("eva") == pytest.approx(np.std([0.52, 0.9], ddof=1))
+    assert cell.mean("eva") == pytest.approx((0.52 + 0.9) / 2)
+    assert cell.std("eva") == pytest.approx(np.std([0.52, 0.9], ddof=1))
     assert result.cells[("10", "events")].mean("rmse_deg") == pytest.approx(10.0)
     chosen = collect(client, load_table_spec("table1"), sweep_id="newer-incomplete")
     assert not chosen.complete and not chosen.cells[("200", "events")].runs

@@ -5,24 +5,45 @@ import sys
 
 import pytest
 from hydra import compose, initialize_config_dir
+from hydra.core.hydra_config import HydraConfig
 from hydra.errors import ConfigCompositionException
-from omegaconf import OmegaConf
+from omegaconf import OmegaConf, open_dict
 
 from evsteer.paths import CONF_DIR
-from evsteer.training.train import ConfigError, check_config
 from evsteer.training.tracking import config_hash, run_name, run_tags
+from evsteer.training.train import ConfigError, check_config
 
-GROUPS = ("dataset", "subset", "modality", "preparation", "model", "init", "loss", "trainer", "callbacks", "logger",
-          "preset")
+# The key of each group's node that says which option it holds, as that option's file sets it (a preset: `preset`).
+MARKS = {"dataset": "name", "subset": "name", "modality": "name", "preparation": "name", "model": "name",
+         "init": "name", "loss": "_target_", "trainer": "accelerator", "callbacks": "model_checkpoint._target_",
+         "logger": "_target_"}
+GROUPS = (*MARKS, "preset")
 
 
 def compose_train(overrides=()):
+    """The job config as a run sees it: Hydra's own node set aside in HydraConfig, where ${hydra:...} reads it."""
     with initialize_config_dir(str(CONF_DIR), version_base="1.3"):
-        return compose("train", overrides=list(overrides))
+        cfg = compose("train", overrides=list(overrides), return_hydra_config=True)
+    HydraConfig.instance().set_config(cfg)
+    with open_dict(cfg):
+        del cfg["hydra"]
+    return cfg
 
 
 def options(group):
     return sorted(p.stem for p in (CONF_DIR / group).glob("*.yaml"))
+
+
+def own_values(group, option):
+    """Dotted key -> value of what an option file sets itself (its defaults list left out)."""
+    node = OmegaConf.to_container(OmegaConf.load(CONF_DIR / group / f"{option}.yaml"))
+    node.pop("defaults", None)
+
+    def leaves(d, prefix=""):
+        for key, value in d.items():
+            yield from leaves(value, f"{prefix}{key}.") if isinstance(value, dict) else [(f"{prefix}{key}", value)]
+
+    return dict(leaves(node))
 
 
 @pytest.mark.parametrize("group, option", [(g, o) for g in GROUPS for o in options(g)])
@@ -30,8 +51,28 @@ def test_every_group_option_composes(group, option):
     extra = ["dataset.manifest=/tmp/m.csv"] if (group, option) == ("dataset", "manifest") else []
     cfg = compose_train([f"{group}={option}", *extra, "paths.output_dir=/tmp/out"])
     OmegaConf.resolve(cfg)
+    if group == "preset":
+        assert cfg.preset == option
+    else:
+        mark = own_values(group, option).get(MARKS[group])
+        assert mark is not None and OmegaConf.select(cfg[group], MARKS[group]) == mark
     assert cfg.model.net._target_.startswith("evsteer.models.")
     assert cfg.logger.tracking_uri.startswith("sqlite:///")
+
+
+@pytest.mark.parametrize("group", [g for g in MARKS if len(options(g)) > 1])
+def test_each_option_of_a_group_has_its_own_mark(group):
+    marks = [own_values(group, option).get(MARKS[group]) for option in options(group)]
+    assert None not in marks and len(set(marks)) == len(marks)
+
+
+@pytest.mark.parametrize("preset", options("preset"))
+def test_what_a_preset_sets_wins_over_the_groups_it_tunes(preset):
+    own = own_values("preset", preset)
+    cfg = compose_train([f"preset={preset}"])
+    assert {key: OmegaConf.select(cfg, key) for key in own} == own
+    without = compose_train(["~preset"])
+    assert any(OmegaConf.select(without, key) != value for key, value in own.items())  # it does change something
 
 
 def test_groups_have_the_issue_options():
@@ -50,8 +91,7 @@ def test_defaults_and_presets():
     assert paper.trainer.max_epochs == 100 and paper.trainer.limit_train_batches == 2000
     assert paper.trainer.accelerator == "gpu"
     smoke = compose_train(["preset=smoke"])
-    assert smoke.trainer.max_epochs == 1 and smoke.dataset.preset == "smoke"
-    assert compose_train(["preset=smoke", "trainer.max_epochs=3"]).trainer.max_epochs == 3
+    assert smoke.trainer.max_epochs == 1 and smoke.dataset.size == "smoke"
 
 
 def test_any_integration_time_composes():
@@ -70,14 +110,20 @@ def test_invalid_choice_lists_the_options():
 def test_table_slot_takes_files_of_the_table_group(tmp_path):
     table_dir = tmp_path / "table"
     table_dir.mkdir()
-    (table_dir / "demo.yaml").write_text(
-        "# @package _global_\ntable:\n  name: demo\n  row: r1\n  column: c1\n  sweep_id: abc\nmodel: {name: resnet18}\n")
-    with initialize_config_dir(str(CONF_DIR), version_base="1.3"):
-        cfg = compose("train", overrides=[f"hydra.searchpath=[file://{tmp_path}]", "table=demo",
-                                          "paths.output_dir=/tmp/out"])
+    (table_dir / "demo.yaml").write_text("# @package _global_\ntable:\n  name: demo\n  row: r1\n  column: c1\n"
+                                         "  sweep_id: abc\nmodel: {name: resnet18}\n")
+    cfg = compose_train([f"hydra.searchpath=[file://{tmp_path}]", "table=demo", "paths.output_dir=/tmp/out"])
     assert cfg.table.name == "demo" and cfg.model.name == "resnet18"
     tags = run_tags(cfg)
     assert (tags["table"], tags["row"], tags["column"], tags["sweep_id"]) == ("demo", "r1", "c1", "abc")
+
+
+def test_the_paper_tables_are_the_table_group_on_the_search_path():
+    assert compose_train(["table=table3"]).table.name == "table3"
+    with pytest.raises(ConfigCompositionException) as err:
+        compose_train(["table=table9"])
+    message = str(err.value)
+    assert "Could not find 'table/table9'" in message and "table3" in message
 
 
 @pytest.mark.parametrize("model", ["pilotnet", "cnn_lstm"])

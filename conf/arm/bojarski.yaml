@@ -1,5 +1,4 @@
 # @package _global_
-# Table 6 arm 'bojarski': pilotnet on grayscale input, random init.
 defaults:
   - override /model: pilotnet
   - override /modality: grayscale

@@ -1,5 +1,4 @@
 # @package _global_
-# Table 6 arm 'resnet18': resnet18 on events input, imagenet init.
 defaults:
   - override /model: resnet18
   - override /modality: events
@@ -9,4 +8,4 @@ arm:
   name: resnet18
 
 init:
-  fallback: random  # where ImageNet weights cannot be had, train from random init and say so in the table
+  fallback: random  # no random-init ResNet18 row: train from random init where ImageNet weights cannot be had

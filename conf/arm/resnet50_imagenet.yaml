@@ -1,9 +1,8 @@
 # @package _global_
-# Table 6 arm 'resnet50_imagenet': resnet50 on events input, imagenet init.
 defaults:
   - override /model: resnet50
   - override /modality: events
-  - override /init: imagenet
+  - override /init: imagenet  # no fallback: without the weights this row says so (resnet50_random is that run)
 
 arm:
   name: resnet50_imagenet

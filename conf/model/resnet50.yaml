@@ -7,6 +7,4 @@ net:
   _target_: evsteer.models.SteeringResNet
   arch: resnet50
   hidden: 1024
-  zero_init_residual: true   # open: each residual block starts as the identity (torchvision, Goyal et al. 2017);
-                             # random init only. Without it ResNet50's first-epoch loss is 10.5 (ResNet18: 0.3) and
-                             # the cpu preset ends predicting the mean angle (day_sun events test EVA -0.06 vs 0.08)
+  zero_init_residual: true   # open: from random init, each residual block starts as the identity (Goyal et al. 2017)

@@ -19,12 +19,10 @@ import subprocess
 import sys
 from pathlib import Path
 
-from hydra import compose, initialize_config_dir
 from hydra.core.override_parser.overrides_parser import OverridesParser
 
 from evsteer.cli.table import build_table
-from evsteer.paths import CONF_DIR
-from evsteer.tables.spec import TABLES
+from evsteer.tables.spec import compose_train, table_names
 
 
 def seed_override(value: str) -> str:
@@ -71,15 +69,14 @@ def store_and_results(table: str, overrides: list[str]) -> tuple[str, Path, Path
     non-sweep overrides says."""
     parsed = OverridesParser.create().parse_overrides(overrides)
     plain = [o.input_line for o in parsed if not o.is_sweep_override() and not o.key_or_group.startswith("hydra")]
-    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-        cfg = compose("train", overrides=[f"table={table}", *plain])
+    cfg = compose_train([f"table={table}", *plain])
     return cfg.logger.tracking_uri, Path(cfg.paths.results_dir), Path(cfg.paths.root_dir)
 
 
 def reproduce(table: str, overrides: list[str], command: str) -> int:
     """Run one table's sweep under a new sweep id, then write its table from that sweep; the sweep's exit code."""
     uri, results_dir, root = store_and_results(table, overrides)
-    sweep_id = f"{table}-{dt.datetime.now(dt.timezone.utc):%Y%m%dT%H%M%S%f}"
+    sweep_id = f"{table}-{dt.datetime.now(dt.UTC):%Y%m%dT%H%M%S%f}"
     args = [f"table={table}", f"table.sweep_id={sweep_id}", f"hydra.sweep.dir={root}/multirun/{table}/{sweep_id}",
             *overrides]
     print(f"evsteer-reproduce: sweep {sweep_id}: evsteer-train {shlex.join(args)}", flush=True)
@@ -98,9 +95,10 @@ def reproduce(table: str, overrides: list[str], command: str) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    if not argv or argv[0] not in TABLES + ("all",):
+    tables = table_names()
+    if not argv or argv[0] not in tables + ("all",):
         print(__doc__.strip(), file=sys.stderr)
-        print(f"\nevsteer-reproduce: first argument must be one of {', '.join(TABLES + ('all',))}", file=sys.stderr)
+        print(f"\nevsteer-reproduce: first argument must be one of {', '.join(tables + ('all',))}", file=sys.stderr)
         return 2
     try:
         overrides = [seed_override(a.split("=", 1)[1]) if a.startswith("seeds=") else a for a in argv[1:]]
@@ -109,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     command = "evsteer-reproduce " + shlex.join(argv)
     try:
-        codes = [reproduce(t, overrides, command) for t in (TABLES if argv[0] == "all" else argv[:1])]
+        codes = [reproduce(t, overrides, command) for t in (tables if argv[0] == "all" else argv[:1])]
     except (Interrupted, KeyboardInterrupt):
         print("evsteer-reproduce: interrupted; the sweep was stopped, finished cells are kept, re-run the same "
               "command to resume", file=sys.stderr)

@@ -14,13 +14,10 @@ from pathlib import Path
 
 from mlflow.tracking import MlflowClient
 
-from evsteer.paths import PROJECT_ROOT, RESULTS_DIR
 from evsteer.tables.aggregate import TableResult, collect
 from evsteer.tables.figures import figure6, figure7, figure8
 from evsteer.tables.render import write_table
-from evsteer.tables.spec import TABLES, load_table_spec
-
-DEFAULT_TRACKING_URI = f"sqlite:///{PROJECT_ROOT}/mlflow.db"
+from evsteer.tables.spec import compose_train, load_table_spec, table_names
 
 
 def build_table(name: str, tracking_uri: str, results_dir: Path, sweep_id: str | None, command: str) -> TableResult:
@@ -41,15 +38,20 @@ def build_table(name: str, tracking_uri: str, results_dir: Path, sweep_id: str |
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="evsteer-table", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("table", choices=TABLES + ("all",))
+    tables = table_names()
+    parser.add_argument("table", choices=tables + ("all",))
     parser.add_argument("--sweep", help="sweep id (default: the latest complete sweep)")
-    parser.add_argument("--tracking-uri", default=DEFAULT_TRACKING_URI)
-    parser.add_argument("--results-dir", type=Path, default=RESULTS_DIR)
+    parser.add_argument("--tracking-uri", help="MLflow store (default: the train config's logger.tracking_uri)")
+    parser.add_argument("--results-dir", type=Path,
+                        help="where tables and figures go (default: the train config's paths.results_dir)")
     args = parser.parse_args(argv)
     command = "evsteer-table " + shlex.join(sys.argv[1:] if argv is None else argv)
+    train = compose_train()  # where the store and the results are unless given
+    tracking_uri = args.tracking_uri or train.logger.tracking_uri
+    results_dir = args.results_dir or Path(train.paths.results_dir)
     try:
-        for name in TABLES if args.table == "all" else (args.table,):
-            build_table(name, args.tracking_uri, args.results_dir, args.sweep, command)
+        for name in tables if args.table == "all" else (args.table,):
+            build_table(name, tracking_uri, results_dir, args.sweep, command)
     except ValueError as exc:
         print(f"evsteer-table: {exc}", file=sys.stderr)
         return 2

@@ -5,7 +5,7 @@ Each of ``L`` consecutive windows goes through a shared per-frame CNN encoder; a
 vectors and a linear layer regresses the angle of the last step (the sample's own window). Open choices, as made
 here: the encoder is PilotNet's convolutional trunk followed by global average pooling (Xu et al. use a dilated
 AlexNet-style FCN pretrained on ImageNet, which has no grayscale counterpart); one LSTM layer of 64 units
-(protocol.md); the sequence length is a data choice (``model.sequence_length``, 5 windows by default).
+(``model.net.hidden_size``); the sequence length is a data choice (``model.sequence_length``, 5 windows by default).
 """
 
 from __future__ import annotations

@@ -2,8 +2,9 @@
 -> FC (256 / 1024) -> ReLU -> FC(1), with the ImageNet initialisation of footnote 3.
 
 Open choices, as made here: torchvision's ResNets (the released code's ResNet18 is a custom pre-activation network
-with dropout, see protocol.md), torchvision's ``IMAGENET1K_V1`` weights (the original ImageNet training, closest
-to the Keras weights the authors used), and no rescaling of the averaged first-layer filters.
+with dropout 0.5 before the last FC; its ResNet50 has no dropout), torchvision's ``IMAGENET1K_V1`` weights (the
+original ImageNet training, closest to the Keras weights the authors used), and no rescaling of the averaged
+first-layer filters.
 """
 
 from __future__ import annotations

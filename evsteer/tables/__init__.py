@@ -1,1 +1,1 @@
-"""Paper tables and figures: specs in experiments/, runs from the MLflow store, files in results/."""
+"""Paper tables and figures: specs in experiments/table/, runs from the MLflow store, files in results/."""

@@ -1,19 +1,21 @@
-"""A paper table as declared in ``experiments/<name>.yaml``: its layout and the paper's published numbers.
+"""A paper table as the train config composes it with ``table=<name>``: its layout and the paper's published numbers.
 
-The same file is the Hydra config that sweeps the table (``table=<name>``); this module reads only its ``table``
-node, whose ``row`` and ``column`` interpolations are what each run resolves to tag itself.
+The tables are the Hydra ``table`` group, which the train config's search path finds in ``experiments/table/``
+(a name with a leading underscore is a base the tables share, not a table). The composed ``table`` node is also what
+each run of the table's sweep resolves to tag itself, so its ``row`` and ``column`` interpolations are left alone.
 """
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Sequence
 from dataclasses import dataclass
-from pathlib import Path
 
-from omegaconf import OmegaConf
+from hydra import compose, initialize_config_dir
+from hydra.core.global_hydra import GlobalHydra
+from omegaconf import DictConfig
 
-from evsteer.paths import EXPERIMENTS_DIR
-
-TABLES = ("table1", "table2", "table3", "table4", "table5", "table6")
+from evsteer.paths import CONF_DIR
 
 
 @dataclass(frozen=True)
@@ -38,13 +40,25 @@ class TableSpec:
         return [(r.key, c.key) for r in self.rows for c in self.columns]
 
 
-def load_table_spec(name: str, experiments_dir: Path = EXPERIMENTS_DIR) -> TableSpec:
-    """The layout and paper numbers of ``experiments/<name>.yaml``."""
-    path = experiments_dir / f"{name}.yaml"
-    if not path.is_file():
-        known = ", ".join(sorted(p.stem for p in experiments_dir.glob("table*.yaml")))
-        raise ValueError(f"{path}: no such table (tables: {known})")
-    node = OmegaConf.load(path).table
+def compose_train(overrides: Sequence[str] = ()) -> DictConfig:
+    """The train config (without Hydra's own node) as Hydra composes it from ``conf/`` with these overrides."""
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        return compose("train", overrides=list(overrides))
+
+
+@functools.cache
+def table_names() -> tuple[str, ...]:
+    """The tables of the ``table`` group on the train config's search path, without the bases."""
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        options = GlobalHydra.instance().config_loader().get_group_options("table", config_name="train")
+    return tuple(name for name in options if not name.startswith("_"))
+
+
+def load_table_spec(name: str) -> TableSpec:
+    """The layout and paper numbers of table ``name`` (``experiments/table/<name>.yaml`` and the bases it uses)."""
+    if name not in table_names():
+        raise ValueError(f"{name}: no such table (tables: {', '.join(table_names())})")
+    node = compose_train([f"table={name}"]).table
     paper = {
         (str(row), str(col)): (float(eva), float(rmse))
         for row, cols in node.paper.items()
@@ -54,5 +68,5 @@ def load_table_spec(name: str, experiments_dir: Path = EXPERIMENTS_DIR) -> Table
     columns = tuple(Row(str(c.key), str(c.label)) for c in node.columns)
     missing = {(r.key, c.key) for r in rows for c in columns} - set(paper)
     if missing:
-        raise ValueError(f"{path}: paper numbers missing for cells {sorted(missing)}")
+        raise ValueError(f"{name}: paper numbers missing for cells {sorted(missing)}")
     return TableSpec(str(node.name), str(node.title), str(node.row_header), rows, columns, paper)

@@ -1,7 +1,8 @@
 # @package _global_
 # Table 1 (Maqueda et al. 2018): ResNet50 on day_sun events for integration times T = 10, 25, 50, 100, 200 ms.
-# Run it with `evsteer-reproduce table1` (or `evsteer-train table=table1`); any override passes through.
 defaults:
+  - _table
+  - _self_
   - override /subset: day_sun
   - override /model: resnet50
   - override /modality: events
@@ -11,7 +12,6 @@ init:
   fallback: random  # where ImageNet weights cannot be had, train from random init and say so in the table
 
 hydra:
-  mode: MULTIRUN
   sweeper:
     params:
       modality.window_ms: 10,25,50,100,200
@@ -19,7 +19,6 @@ hydra:
 
 table:
   name: table1
-  sweep_id: table1-${basename:${hydra:sweep.dir}}  # one id per multirun; evsteer-reproduce sets its own
   title: ResNet50 on the day_sun subset for different event integration times
   row: ${modality.window_ms}
   column: events
@@ -32,7 +31,7 @@ table:
     - {key: "200", label: 200 ms}
   columns:
     - {key: events, label: Events}
-  paper:  # [EVA, RMSE in degrees] per row and column, from the paper's Table 1
+  paper:  # [EVA, RMSE in degrees] from the paper's Table 1
     "10": {events: [0.790, 11.53]}
     "25": {events: [0.792, 10.42]}
     "50": {events: [0.805, 9.47]}

@@ -1,16 +1,16 @@
 # @package _global_
 # Table 6 (Maqueda et al. 2018): the whole dataset; grayscale baselines (Bojarski et al. / PilotNet, CNN-LSTM after
 # Xu et al.) against ResNet18 and ResNet50 (ImageNet and random init) on events at T = 50 ms. The rows are not a
-# grid of config groups, so the sweep runs over `arm`: each arm (conf/arm/) names a model, an init and an input.
-# Run it with `evsteer-reproduce table6` (or `evsteer-train table=table6`); any override passes through.
+# grid of config groups, so the sweep runs over `arm`: each arm (conf/arm/) overrides a model, an input and an init.
 defaults:
+  - _table
+  - _self_
   - override /subset: all
 
 modality:
   window_ms: 50
 
 hydra:
-  mode: MULTIRUN
   sweeper:
     params:
       +arm: bojarski,cnn_lstm,resnet18,resnet50_imagenet,resnet50_random
@@ -18,7 +18,6 @@ hydra:
 
 table:
   name: table6
-  sweep_id: table6-${basename:${hydra:sweep.dir}}  # one id per multirun; evsteer-reproduce sets its own
   title: The whole dataset, grayscale baselines against event-based ResNets
   row: ${arm.name}
   column: all
@@ -31,7 +30,7 @@ table:
     - {key: resnet50_random, label: "(Ours) ResNet50 (Random init)", input: Events}
   columns:
     - {key: all, label: Whole dataset}
-  paper:  # [EVA, RMSE in degrees] per row, from the paper's Table 6
+  paper:  # [EVA, RMSE in degrees] from the paper's Table 6
     bojarski: {all: [0.161, 9.02]}
     cnn_lstm: {all: [0.300, 8.19]}
     resnet18: {all: [0.783, 4.58]}
