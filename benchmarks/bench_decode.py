@@ -112,8 +112,10 @@ def main() -> None:
         path = Path(tmp) / "rec_bench.hdf5"
         t = time.perf_counter()
         write_recording(path, synthetic_events(args.seconds, args.rate), imu_rate_hz=1000.0)
-        print(f"wrote {path.stat().st_size / 1e9:.2f} GB ({args.seconds:.0f} s at {args.rate:.2g} ev/s) "
-              f"in {time.perf_counter() - t:.1f} s")
+        print(
+            f"wrote {path.stat().st_size / 1e9:.2f} GB ({args.seconds:.0f} s at {args.rate:.2g} ev/s) "
+            f"in {time.perf_counter() - t:.1f} s"
+        )
         read_rows_only(path)  # warm the page cache for both decoders alike
         rows_s = read_rows_only(path)
         t = time.perf_counter()
@@ -131,10 +133,14 @@ def main() -> None:
     print(f"Recording.events()          {ours:6.2f} s  {n / ours / 1e6:7.1f} M events/s  (target >= 50)")
     print(f"per-packet decoder          {base:6.2f} s  {n / base / 1e6:7.1f} M events/s")
     print(f"ratio                       {base / ours:6.1f}x  (target >= 4x)")
-    print(f"  of which the output's first touch {floor:5.2f} s (allocate + fill {n * 13 / 1e6:,.0f} MB from ready "
-          f"columns); without it {n / (ours - floor) / 1e6:.1f} M events/s")
-    print(f"peak resident memory, 1 s windows {windowed / 1e6:7.1f} MB   whole read {full / 1e6:7.1f} MB "
-          f"(fresh processes, interpreter and libraries included)")
+    print(
+        f"  of which the output's first touch {floor:5.2f} s (allocate + fill {n * 13 / 1e6:,.0f} MB from ready "
+        f"columns); without it {n / (ours - floor) / 1e6:.1f} M events/s"
+    )
+    print(
+        f"peak resident memory, 1 s windows {windowed / 1e6:7.1f} MB   whole read {full / 1e6:7.1f} MB "
+        f"(fresh processes, interpreter and libraries included)"
+    )
     print(f"threads: OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')} (decode is single-threaded NumPy)")
 
 

@@ -33,7 +33,7 @@ from evsteer.data.ddd17 import EVENT_DTYPE, ClockModel, write_recording
 from evsteer.data.events import event_histograms
 from evsteer.data.protocol import assemble
 from evsteer.data.settings import protocol, recording_spec
-from evsteer.paths import CONF_DIR
+from evsteer.paths import CONF_DIR, PROJECT_ROOT
 
 SCATTER_LIMIT = 1e9
 
@@ -75,24 +75,33 @@ def bench_histograms(repeat: int) -> None:
         tonic = None
     rng = np.random.default_rng(0)
     print("== event histograms (2 x 260 x 346), best of", repeat)
-    for label, n, window_us in (("1 window of 1e6 events", 1_000_000, 1_000_000), ("50 ms windows, 1 M ev/s, 2 s", 2_000_000, 50_000)):
+    for label, n, window_us in (
+        ("1 window of 1e6 events", 1_000_000, 1_000_000),
+        ("50 ms windows, 1 M ev/s, 2 s", 2_000_000, 50_000),
+    ):
         span = n if window_us == 1_000_000 else 2_000_000
         ev = random_events(n, 0, span, rng)
         edges = np.arange(0, span + 1, window_us)
         ours = event_histograms(ev, edges)
-        rates = {"event_histograms": n / best_of(lambda: event_histograms(ev, edges), repeat)}
+        rates = {"event_histograms": n / best_of(lambda ev=ev, edges=edges: event_histograms(ev, edges), repeat)}
         assert np.array_equal(histogram2d_per_polarity(ev, edges), ours)
-        rates["np.histogram2d per polarity"] = n / best_of(lambda: histogram2d_per_polarity(ev, edges), max(1, repeat // 3))
+        rates["np.histogram2d per polarity"] = n / best_of(
+            lambda ev=ev, edges=edges: histogram2d_per_polarity(ev, edges), max(1, repeat // 3)
+        )
         if tonic is not None:
-            to_frame = tonic.transforms.ToFrame(sensor_size=(W, H, 2), time_window=window_us, start_time=0, end_time=span)
+            to_frame = tonic.transforms.ToFrame(
+                sensor_size=(W, H, 2), time_window=window_us, start_time=0, end_time=span
+            )
             assert np.array_equal(to_frame(ev.copy())[:, ::-1], ours)
-            rates["tonic ToFrame"] = n / best_of(lambda: to_frame(ev.copy()), max(1, repeat // 3))
+            rates["tonic ToFrame"] = n / best_of(lambda f=to_frame, ev=ev: f(ev.copy()), max(1, repeat // 3))
         print(f"-- {label}")
         for name, rate in rates.items():
-            print(f"   {name:30s} {rate / 1e6:8.1f} M ev/s   x{rates['event_histograms'] / rate:6.1f} slower than ours"
-                  if name != "event_histograms" else
-                  f"   {name:30s} {rate / 1e6:8.1f} M ev/s   {rate / SCATTER_LIMIT:.0%} of ~1 G ev/s"
-                  f"   target 200 M ev/s: {'met' if rate >= 200e6 else 'NOT met'}")
+            print(
+                f"   {name:30s} {rate / 1e6:8.1f} M ev/s   x{rates['event_histograms'] / rate:6.1f} slower than ours"
+                if name != "event_histograms"
+                else f"   {name:30s} {rate / 1e6:8.1f} M ev/s   {rate / SCATTER_LIMIT:.0%} of ~1 G ev/s"
+                f"   target 200 M ev/s: {'met' if rate >= 200e6 else 'NOT met'}"
+            )
         ratio = rates["event_histograms"] / rates["np.histogram2d per polarity"]
         print(f"   ratio to histogram2d: {ratio:.1f}x (target >= 25x: {'met' if ratio >= 25 else 'NOT met'})")
 
@@ -102,13 +111,17 @@ def bench_recording(path: Path, seconds: float, rate: float) -> None:
         print(f"writing {seconds:g} s at {rate:g} ev/s with 20 fps frames to {path} ...", flush=True)
         rng = np.random.default_rng(1)
         t0 = 1_000_000
-        chunks = [random_events(int(rate), t0 + s * 1_000_000, t0 + (s + 1) * 1_000_000, rng) for s in range(int(seconds))]
+        chunks = [
+            random_events(int(rate), t0 + s * 1_000_000, t0 + (s + 1) * 1_000_000, rng) for s in range(int(seconds))
+        ]
         frame_t = np.arange(t0 + 50_000, t0 + int(seconds * 1e6), 50_000, dtype=np.int64)
         frames = rng.integers(0, 65535, (1, H, W)).astype(np.uint16).repeat(len(frame_t), axis=0)
         clock = ClockModel()
         host = clock.to_host(np.arange(t0, t0 + int(seconds * 1e6) + 1, 100_000, dtype=np.int64))
-        signals = {"steering_wheel_angle": (host, np.sin(np.arange(len(host)) / 50) * 30),
-                   "vehicle_speed": (host, np.full(len(host), 50.0))}
+        signals = {
+            "steering_wheel_angle": (host, np.sin(np.arange(len(host)) / 50) * 30),
+            "vehicle_speed": (host, np.full(len(host), 50.0)),
+        }
         with atomic_path(path) as tmp:
             write_recording(tmp, chunks, frames=frames, frame_times=frame_t, signals=signals, clock=clock)
     with initialize_config_dir(str(CONF_DIR), version_base="1.3"):
@@ -121,11 +134,16 @@ def bench_recording(path: Path, seconds: float, rate: float) -> None:
         timing = prepare_recording(path, spec, representation, cache)
         speed = timing["recording_s"] / timing["total"]
         print(f"== whole preparation, events @ 50 ms, {spec.output_size[0]} x {spec.output_size[1]}, one process")
-        print(f"   {timing['recording_s']:.1f} recording s, {timing['events'] / 1e6:.1f} M events in {timing['total']:.2f} s "
-              f"-> {speed:.1f}x real time (target >= 50x: {'met' if speed >= 50 else 'NOT met'})")
+        print(
+            f"   {timing['recording_s']:.1f} recording s, {timing['events'] / 1e6:.1f} M events in "
+            f"{timing['total']:.2f} s "
+            f"-> {speed:.1f}x real time (target >= 50x: {'met' if speed >= 50 else 'NOT met'})"
+        )
         for stage in ("decode", "histogram", "resize", "write"):
-            print(f"   {stage:10s} {timing[stage]:6.2f} s  {timing[stage] / timing['total']:5.1%}"
-                  f"   ({timing['recording_s'] / timing[stage]:7.1f}x real time alone)")
+            print(
+                f"   {stage:10s} {timing[stage]:6.2f} s  {timing[stage] / timing['total']:5.1%}"
+                f"   ({timing['recording_s'] / timing[stage]:7.1f}x real time alone)"
+            )
         other = timing["total"] - sum(timing[s] for s in ("decode", "histogram", "resize", "write"))
         print(f"   {'other':10s} {other:6.2f} s  {other / timing['total']:5.1%}")
         bench_reading(assemble([cache], spec, representation, protocol(prep)).split("train"))
@@ -147,7 +165,7 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=30.0)
     parser.add_argument("--rate", type=float, default=1e6)
     parser.add_argument("--repeat", type=int, default=5)
-    parser.add_argument("--workdir", type=Path, default=evsteer.paths.PROJECT_ROOT / "data" / "bench")
+    parser.add_argument("--workdir", type=Path, default=PROJECT_ROOT / "data" / "bench")
     args = parser.parse_args()
     bench_histograms(args.repeat)
     args.workdir.mkdir(parents=True, exist_ok=True)

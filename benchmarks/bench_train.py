@@ -15,7 +15,6 @@ import tempfile
 import time
 import warnings
 
-import numpy as np
 import pytorch_lightning as pl
 import torch
 from hydra import compose, initialize_config_dir
@@ -53,16 +52,28 @@ class FixedBatches(Dataset):
 
 def make_module(cfg, shape) -> SteeringRegressor:
     net = instantiate(cfg.model.net, _partial_=True)(input_shape=shape)
-    return SteeringRegressor(net, instantiate(cfg.loss), instantiate(cfg.optimizer), denormalize=lambda y: y,
-                             scheduler=instantiate(cfg.scheduler))
+    return SteeringRegressor(
+        net,
+        instantiate(cfg.loss),
+        instantiate(cfg.optimizer),
+        denormalize=lambda y: y,
+        scheduler=instantiate(cfg.scheduler),
+    )
 
 
 def random_batches(cfg, shape, n: int = 3) -> list[dict[str, torch.Tensor]]:
     size = cfg.data.batch_size
     length = cfg.model.sequence_length
     x_shape = (size, length, *shape) if length else (size, *shape)
-    return [{"x": torch.rand(x_shape), "y": torch.rand(size) * 2 - 1, "y_deg": torch.zeros(size),
-             "index": torch.arange(size)} for _ in range(n)]
+    return [
+        {
+            "x": torch.rand(x_shape),
+            "y": torch.rand(size) * 2 - 1,
+            "y_deg": torch.zeros(size),
+            "index": torch.arange(size),
+        }
+        for _ in range(n)
+    ]
 
 
 def plain_loop(module: SteeringRegressor, loader: DataLoader, warmup: int) -> float:
@@ -96,9 +107,18 @@ class StepTimer(pl.Callback):
 def lightning_loop(module: SteeringRegressor, loader: DataLoader, warmup: int) -> float:
     timer = StepTimer(warmup)
     with tempfile.TemporaryDirectory() as root:
-        trainer = pl.Trainer(max_epochs=1, accelerator="cpu", deterministic=True, logger=False, callbacks=[timer],
-                             enable_checkpointing=False, enable_progress_bar=False, enable_model_summary=False,
-                             limit_val_batches=0, default_root_dir=root)
+        trainer = pl.Trainer(
+            max_epochs=1,
+            accelerator="cpu",
+            deterministic=True,
+            logger=False,
+            callbacks=[timer],
+            enable_checkpointing=False,
+            enable_progress_bar=False,
+            enable_model_summary=False,
+            limit_val_batches=0,
+            default_root_dir=root,
+        )
         trainer.fit(module, train_dataloaders=loader)
     return (timer.end - timer.start) / timer.steps
 
@@ -126,8 +146,11 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     warnings.filterwarnings("ignore")
     # short sequences so that even the seconds-long smoke recordings have every split; the rate does not depend on it
-    data_overrides = [f"dataset.size={args.dataset_size}", "preparation.split.train_s=2",
-                      "preparation.split.test_s=1"] + ([f"paths.data_dir={args.data_dir}"] if args.data_dir else [])
+    data_overrides = [
+        f"dataset.size={args.dataset_size}",
+        "preparation.split.train_s=2",
+        "preparation.split.test_s=1",
+    ] + ([f"paths.data_dir={args.data_dir}"] if args.data_dir else [])
     warmup = 2
     print(f"threads={args.threads}  batch={compose_cfg([]).data.batch_size}  steps={args.steps}")
     print(f"{'model':<10}{'input':>16}{'train samples/s':>17}{'loader samples/s':>18}{'loader/train':>14}")
@@ -148,9 +171,11 @@ def main() -> None:
         plain.append(plain_loop(make_module(cfg, shape), loader, warmup))
         lightning.append(lightning_loop(make_module(cfg, shape), loader, warmup))
     ratio = min(lightning) / min(plain)
-    print(f"Lightning vs plain loop (resnet18, {'x'.join(map(str, shape))}): {min(lightning) * 1e3:.0f} ms vs "
-          f"{min(plain) * 1e3:.0f} ms per step -> ratio {ratio:.3f} (target <= 1.10): "
-          f"{'OK' if ratio <= 1.10 else 'ABOVE TARGET'}")
+    print(
+        f"Lightning vs plain loop (resnet18, {'x'.join(map(str, shape))}): {min(lightning) * 1e3:.0f} ms vs "
+        f"{min(plain) * 1e3:.0f} ms per step -> ratio {ratio:.3f} (target <= 1.10): "
+        f"{'OK' if ratio <= 1.10 else 'ABOVE TARGET'}"
+    )
 
 
 if __name__ == "__main__":

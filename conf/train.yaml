@@ -17,7 +17,7 @@ defaults:
   - table: null             # set by the paper-table sweeps (evsteer-reproduce)
 
 seed: 0
-ckpt_path: null             # resume from this checkpoint (<run dir>/checkpoints/last.ckpt); new checkpoints go beside it
+ckpt_path: null             # resume from this checkpoint (<run dir>/checkpoints/last.ckpt); new ones go beside it
 preset: ${hydra:runtime.choices.preset}  # the budget's name, for run names and tags
 
 data:

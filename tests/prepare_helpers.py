@@ -26,8 +26,14 @@ def steering_at(host_us: np.ndarray) -> np.ndarray:
     return (np.asarray(host_us, np.float64) - HOST_ZERO) * STEERING_DEG_PER_S / 1e6
 
 
-def write_drive(path: Path, seconds: float = 9.0, rate_hz: float = 10_000, seed: int = 0, signals: tuple = ("steering_wheel_angle", "vehicle_speed"),
-                slow_from_s: float | None = None) -> Path:
+def write_drive(
+    path: Path,
+    seconds: float = 9.0,
+    rate_hz: float = 10_000,
+    seed: int = 0,
+    signals: tuple = ("steering_wheel_angle", "vehicle_speed"),
+    slow_from_s: float | None = None,
+) -> Path:
     """Random events, one frame every 50 ms whose pixels all equal 300 * (index + 1), linear steering, and a speed
     of 50 km/h (10 km/h after ``slow_from_s``)."""
     rng = np.random.default_rng(seed)
@@ -45,8 +51,15 @@ def write_drive(path: Path, seconds: float = 9.0, rate_hz: float = 10_000, seed:
     if slow_from_s is not None:
         speed[host >= HOST_ZERO + slow_from_s * 1e6] = 10.0
     values = {"steering_wheel_angle": steering_at(host), "vehicle_speed": speed}
-    return write_recording(path, ev, frames=frames, frame_times=frame_t, clock=CLOCK, seed=seed,
-                           signals={name: (host, values[name]) for name in signals})
+    return write_recording(
+        path,
+        ev,
+        frames=frames,
+        frame_times=frame_t,
+        clock=CLOCK,
+        seed=seed,
+        signals={name: (host, values[name]) for name in signals},
+    )
 
 
 def write_dataset(root: Path, n: int = 2, **kw) -> Path:
@@ -59,11 +72,18 @@ def write_dataset(root: Path, n: int = 2, **kw) -> Path:
 def compose_cfg(manifest: Path, cache_dir: Path, *overrides: str):
     """The evsteer-prepare config for a manifest dataset, with short 4 s / 2 s sequences for short recordings."""
     with initialize_config_dir(str(CONF_DIR), version_base="1.3"):
-        return compose("prepare", overrides=[
-            "dataset=manifest", f"dataset.manifest={manifest}", f"preparation.cache_dir={cache_dir}",
-            "preparation.split.train_s=4", "preparation.split.test_s=2", "preparation.split.val_fraction=0.34",
-            *overrides,
-        ])
+        return compose(
+            "prepare",
+            overrides=[
+                "dataset=manifest",
+                f"dataset.manifest={manifest}",
+                f"preparation.cache_dir={cache_dir}",
+                "preparation.split.train_s=4",
+                "preparation.split.test_s=2",
+                "preparation.split.val_fraction=0.34",
+                *overrides,
+            ],
+        )
 
 
 def prepare_config(cfg):

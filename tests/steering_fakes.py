@@ -51,8 +51,14 @@ class ScaleNormalizer:
 class FakePreparedData:
     """Images whose label is a smooth function of their content, so a model can learn it."""
 
-    def __init__(self, channels: int = 2, size: tuple[int, int] = (64, 64), n: dict | None = None, seed: int = 0,
-                 scale_deg: float = 30.0) -> None:
+    def __init__(
+        self,
+        channels: int = 2,
+        size: tuple[int, int] = (64, 64),
+        n: dict | None = None,
+        seed: int = 0,
+        scale_deg: float = 30.0,
+    ) -> None:
         rng = np.random.default_rng(seed)
         self.scale_deg = scale_deg
         self.input_shape = (channels, *size)

@@ -27,10 +27,13 @@ def wrapped(tmp_path, make_events):
     times = np.stack([frame_end - 40_000, frame_end, frame_end - 20_000, frame_end], axis=1)
     images = np.random.default_rng(1).integers(0, 65_535, (len(frame_end), HEIGHT, WIDTH)).astype(np.uint16)
     sig_t = CLOCK.to_host(np.arange(t0, t0 + 3_000_000, 100_000))
-    signals = {"steering_wheel_angle": (sig_t, np.linspace(-90, 90, len(sig_t))),
-               "vehicle_speed": (sig_t, np.linspace(0, 60, len(sig_t)))}
-    path = write_recording(tmp_path / "rec.hdf5", ev, frames=images, frame_times=times, signals=signals,
-                           clock=CLOCK, packet_events=2048)
+    signals = {
+        "steering_wheel_angle": (sig_t, np.linspace(-90, 90, len(sig_t))),
+        "vehicle_speed": (sig_t, np.linspace(0, 60, len(sig_t))),
+    }
+    path = write_recording(
+        tmp_path / "rec.hdf5", ev, frames=images, frame_times=times, signals=signals, clock=CLOCK, packet_events=2048
+    )
     return path, ev, times, images, signals
 
 
@@ -208,8 +211,12 @@ def test_unknown_signal_lists_the_signals_present(wrapped):
 
 def test_recording_without_polarity_events(tmp_path):
     frames = np.zeros((3, HEIGHT, WIDTH), np.uint16)
-    path = write_recording(tmp_path / "frames_only.hdf5", np.zeros(0, EVENT_DTYPE), frames=frames,
-                           frame_times=np.array([10_000, 60_000, 110_000]))
+    path = write_recording(
+        tmp_path / "frames_only.hdf5",
+        np.zeros(0, EVENT_DTYPE),
+        frames=frames,
+        frame_times=np.array([10_000, 60_000, 110_000]),
+    )
     with Recording(path) as rec:
         assert len(rec.frames()[0]) == 3
         with pytest.raises(RecordingError, match="no polarity events"):
@@ -222,8 +229,13 @@ def test_frames_then_events_count_each_row_once(tmp_path, make_events):
     for name in EVENT_DTYPE.names:
         valid[name] = ev[name]
     valid["valid"] = np.arange(len(ev)) % 4 != 0
-    path = write_recording(tmp_path / "rec.hdf5", valid, frames=np.zeros((5, HEIGHT, WIDTH), np.uint16),
-                           frame_times=np.arange(1, 6) * 150_000, packet_events=1000)
+    path = write_recording(
+        tmp_path / "rec.hdf5",
+        valid,
+        frames=np.zeros((5, HEIGHT, WIDTH), np.uint16),
+        frame_times=np.arange(1, 6) * 150_000,
+        packet_events=1000,
+    )
     with Recording(path) as rec:
         rec.frames()
         rec.frames()

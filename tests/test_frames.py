@@ -7,8 +7,8 @@ import pytest
 
 from evsteer.data.frames import (
     area_resize,
-    difference_image,
     crop,
+    difference_image,
     latest_distinct_pairs,
     latest_frames,
     overlap_weights,

@@ -14,8 +14,9 @@ from evsteer.data.ddd17.example import write_example_recording
 
 @pytest.fixture(scope="module")
 def example(tmp_path_factory):
-    return write_example_recording(tmp_path_factory.mktemp("rec") / "rec1500000000.hdf5", seconds=3.0,
-                                   rate_hz=100_000, fps=20.0)
+    return write_example_recording(
+        tmp_path_factory.mktemp("rec") / "rec1500000000.hdf5", seconds=3.0, rate_hz=100_000, fps=20.0
+    )
 
 
 def test_json_summary_describes_the_recording(example, capsys):

@@ -14,8 +14,16 @@ import pytest
 PACKAGE = Path(__file__).resolve().parents[1] / "evsteer"
 LAYERS = (  # lowest first
     ("evsteer.common", "evsteer.paths"),
-    ("evsteer.metrics", "evsteer.data.events", "evsteer.data.frames", "evsteer.data.labels", "evsteer.data.split",
-     "evsteer.data.augment", "evsteer.data.ddd17", "evsteer.data.manifest"),
+    (
+        "evsteer.metrics",
+        "evsteer.data.events",
+        "evsteer.data.frames",
+        "evsteer.data.labels",
+        "evsteer.data.split",
+        "evsteer.data.augment",
+        "evsteer.data.ddd17",
+        "evsteer.data.manifest",
+    ),
     ("evsteer.data.settings", "evsteer.data.representations"),
     ("evsteer.data.cache", "evsteer.data.samples"),
     ("evsteer.data.protocol",),
@@ -42,8 +50,12 @@ def layer_of(module: str) -> int | None:
 def runtime_imports(path: Path) -> set[str]:
     """Package modules imported at run time (imports under ``if TYPE_CHECKING:`` are for annotations only)."""
     tree = ast.parse(path.read_text())
-    typing_only = {id(n) for block in ast.walk(tree) if isinstance(block, ast.If)
-                   and getattr(block.test, "id", None) == "TYPE_CHECKING" for n in ast.walk(block)}
+    typing_only = {
+        id(n)
+        for block in ast.walk(tree)
+        if isinstance(block, ast.If) and getattr(block.test, "id", None) == "TYPE_CHECKING"
+        for n in ast.walk(block)
+    }
     names = set()
     for node in ast.walk(tree):
         if id(node) in typing_only:

@@ -65,7 +65,12 @@ def test_pilotnet_layers_and_small_input_error():
     net = PilotNet((1, 66, 200))
     convs = [m for m in net.features if isinstance(m, torch.nn.Conv2d)]
     assert [(c.out_channels, c.kernel_size[0], c.stride[0]) for c in convs] == [
-        (24, 5, 2), (36, 5, 2), (48, 5, 2), (64, 3, 1), (64, 3, 1)]
+        (24, 5, 2),
+        (36, 5, 2),
+        (48, 5, 2),
+        (64, 3, 1),
+        (64, 3, 1),
+    ]
     widths = [m.out_features for m in net.head if isinstance(m, torch.nn.Linear)]
     assert widths == [100, 50, 10, 1]
     assert net.head[1].in_features == 1152  # 64 x 1 x 18 at the original 66 x 200 input

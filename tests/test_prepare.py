@@ -7,9 +7,9 @@ import pickle
 import h5py
 import numpy as np
 import pytest
-from evsteer.data.prepare import PreparationError
 from prepare_helpers import FRAME_PERIOD_US, HOST_ZERO, compose_cfg, prepare_config, steering_at, write_dataset
 
+from evsteer.data.prepare import PreparationError
 from evsteer.data.representations import EventCounts, Grayscale, GrayscaleDiff
 
 
@@ -42,7 +42,10 @@ def test_splits_shapes_and_labels(events_data):
 def test_alternating_split_validation_and_filters(events_data):
     data = events_data
     train, val, test = (data.split(n) for n in ("train", "val", "test"))
-    phase = lambda s: ((s.t_us - 50_000 - HOST_ZERO) // 1000) % 6000  # ms into each 6 s cycle (about)
+
+    def phase(s):  # ms into each 6 s cycle (about)
+        return ((s.t_us - 50_000 - HOST_ZERO) // 1000) % 6000
+
     assert np.all(phase(train) < 4100) and np.all(phase(test) >= 3900)
     assert np.all(train.sequence % 2 == 0) and np.all(val.sequence % 2 == 0) and np.all(test.sequence % 2 == 1)
     assert not set(val.sequence) & set(train.sequence)  # validation = whole training sequences
@@ -72,9 +75,18 @@ def test_event_inputs_are_clipped_counts(events_data, dataset):
     mine = train.recording == 0
     raw = counts[train.window[mine]].astype(np.float64)
     clip = np.array(data.info["event_clip"])
-    np.testing.assert_allclose(train.inputs(np.flatnonzero(mine)[:3]), np.minimum(raw[:3], clip[None, :, None, None]) / clip[None, :, None, None])
-    all_train = np.concatenate([counts[train.window[mine]]] + [h5py.File(p, "r")["counts"][:][train.window[train.recording == r]]
-                                                           for r, p in enumerate(data.info["cache_files"]) if r > 0])
+    np.testing.assert_allclose(
+        train.inputs(np.flatnonzero(mine)[:3]),
+        np.minimum(raw[:3], clip[None, :, None, None]) / clip[None, :, None, None],
+    )
+    all_train = np.concatenate(
+        [counts[train.window[mine]]]
+        + [
+            h5py.File(p, "r")["counts"][:][train.window[train.recording == r]]
+            for r, p in enumerate(data.info["cache_files"])
+            if r > 0
+        ]
+    )
     for p in range(2):
         values = all_train[:, p][all_train[:, p] > 0]
         assert clip[p] == pytest.approx(max(1.0, np.percentile(values, 99.98)))
@@ -133,14 +145,18 @@ def test_a_new_representation_is_one_class_and_one_target(dataset, events_data):
     assert signed.input_shape == (1, 130, 173)
     assert signed.info["cache_files"] == events_data.info["cache_files"]  # it reads the event-count cache
     on_off = events_data.split("test").inputs(np.arange(5))
-    np.testing.assert_allclose(signed.split("test").inputs(np.arange(5))[:, 0],
-                               0.5 + 0.5 * (on_off[:, 0] - on_off[:, 1]), atol=1e-6)
+    np.testing.assert_allclose(
+        signed.split("test").inputs(np.arange(5))[:, 0], 0.5 + 0.5 * (on_off[:, 0] - on_off[:, 1]), atol=1e-6
+    )
 
 
 def test_released_variant_composes_and_prepares(dataset):
     manifest, cache = dataset
-    data = prepare_config(compose_cfg(manifest, cache, "preparation=released", "preparation.split.train_s=4",
-                               "preparation.split.test_s=2"))
+    data = prepare_config(
+        compose_cfg(
+            manifest, cache, "preparation=released", "preparation.split.train_s=4", "preparation.split.test_s=2"
+        )
+    )
     assert data.input_shape == (2, 200, 200)
     s = data.split("test")
     assert np.all(s.speed_kmh >= 15) and np.all(data.split("train").speed_kmh >= 23)
@@ -156,22 +172,31 @@ def test_subset_selects_recordings(dataset):
 
 def test_log_event_scaling_and_mirror_fit_symmetric_labels(dataset, events_data):
     manifest, cache = dataset
-    data = prepare_config(compose_cfg(manifest, cache, "preparation.event_scaling=log", "preparation.augment.mirror=0.5"))
+    data = prepare_config(
+        compose_cfg(manifest, cache, "preparation.event_scaling=log", "preparation.augment.mirror=0.5")
+    )
     train = data.split("train")
     assert train.mirror == 0.5 and data.split("val").mirror == 0.0 and data.split("test").mirror == 0.0
     assert data.label_stats["mean_deg"] == pytest.approx(0.0, abs=1e-9)  # fitted on the angles and their negation
-    assert data.label_stats["std_deg"] == pytest.approx(np.sqrt(np.mean(train.labels_deg.astype(np.float64) ** 2)), rel=1e-5)
+    assert data.label_stats["std_deg"] == pytest.approx(
+        np.sqrt(np.mean(train.labels_deg.astype(np.float64) ** 2)), rel=1e-5
+    )
     clip = np.array(data.info["event_clip"])
     assert data.info["event_clip"] == events_data.info["event_clip"]
     linear = events_data.split("train").inputs(np.arange(4))
     logged = train.inputs(np.arange(4))
-    np.testing.assert_allclose(logged, np.log1p(linear * clip[None, :, None, None]) / np.log1p(clip)[None, :, None, None], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(
+        logged, np.log1p(linear * clip[None, :, None, None]) / np.log1p(clip)[None, :, None, None], rtol=1e-5, atol=1e-6
+    )
 
 
-@pytest.mark.parametrize("override, message", [
-    ("preparation.event_scaling=sqrt", "event_scaling must be one of linear, log"),
-    ("preparation.augment.mirror=1.5", "augment.mirror must be a probability"),
-])
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("preparation.event_scaling=sqrt", "event_scaling must be one of linear, log"),
+        ("preparation.augment.mirror=1.5", "augment.mirror must be a probability"),
+    ],
+)
 def test_bad_scaling_or_mirror_is_named(dataset, override, message):
     manifest, cache = dataset
     with pytest.raises(PreparationError, match=message):

@@ -136,8 +136,16 @@ def test_subset_without_recordings(dataset):
 
 def test_evsteer_prepare_cli(dataset, tmp_path):
     manifest, cache = dataset
-    cmd = [sys.executable, "-m", "evsteer.cli.prepare", "dataset=manifest", f"dataset.manifest={manifest}",
-           f"preparation.cache_dir={cache}", "modality=grayscale", f"hydra.run.dir={tmp_path / 'run'}"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "evsteer.cli.prepare",
+        "dataset=manifest",
+        f"dataset.manifest={manifest}",
+        f"preparation.cache_dir={cache}",
+        "modality=grayscale",
+        f"hydra.run.dir={tmp_path / 'run'}",
+    ]
     done = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp_path, timeout=120)
     assert done.returncode == 0, done.stderr
     assert len(list(cache.glob("*.h5"))) == 2 and "n_samples" in done.stderr + done.stdout

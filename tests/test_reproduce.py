@@ -17,8 +17,20 @@ from evsteer.cli.reproduce import Interrupted, run_child
 
 def reproduce(root, *overrides):
     return subprocess.run(
-        [sys.executable, "-m", "evsteer.cli.reproduce", "table1", "preset=smoke", "modality.window_ms=10,50",
-         f"paths.root_dir={root}", *overrides], capture_output=True, text=True, timeout=900)
+        [
+            sys.executable,
+            "-m",
+            "evsteer.cli.reproduce",
+            "table1",
+            "preset=smoke",
+            "modality.window_ms=10,50",
+            f"paths.root_dir={root}",
+            *overrides,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
 
 
 def test_smoke_table_runs_writes_its_table_and_resumes_without_retraining(tmp_path):
@@ -47,9 +59,20 @@ def test_smoke_table_runs_writes_its_table_and_resumes_without_retraining(tmp_pa
 
 def test_a_table_cell_without_imagenet_weights_is_recorded_as_unavailable(tmp_path):
     out = subprocess.run(
-        [sys.executable, "-m", "evsteer.training.train", "table=table6", "+arm=resnet50_imagenet", "preset=smoke",
-         f"paths.root_dir={tmp_path}", f"init.weights_path={tmp_path}/absent.pth"],
-        capture_output=True, text=True, timeout=300)
+        [
+            sys.executable,
+            "-m",
+            "evsteer.training.train",
+            "table=table6",
+            "+arm=resnet50_imagenet",
+            "preset=smoke",
+            f"paths.root_dir={tmp_path}",
+            f"init.weights_path={tmp_path}/absent.pth",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert out.returncode == 0, out.stderr[-3000:]
     client = MlflowClient(tracking_uri=f"sqlite:///{tmp_path}/mlflow.db")
     (run,) = client.search_runs([e.experiment_id for e in client.search_experiments()])
@@ -61,10 +84,12 @@ def test_a_table_cell_without_imagenet_weights_is_recorded_as_unavailable(tmp_pa
 def test_an_interrupted_reproduce_stops_its_sweep_process(tmp_path):
     pid_file = tmp_path / "child.pid"
     child = f"import os, time; open({str(pid_file)!r}, 'w').write(str(os.getpid())); time.sleep(60)"
+
     def terminate_when_started():
         while not pid_file.exists() or not pid_file.read_text():
             time.sleep(0.05)
         os.kill(os.getpid(), signal.SIGTERM)
+
     before = signal.getsignal(signal.SIGTERM)
     threading.Thread(target=terminate_when_started, daemon=True).start()
     start = time.monotonic()

@@ -22,18 +22,28 @@ from evsteer.tables.spec import load_table_spec, table_names
 
 EXPECTED = {
     "table1": {(t, "events") for t in ("10", "25", "50", "100", "200")},
-    **{f"table{n}": {(m, x) for m in ("resnet18", "resnet50") for x in ("grayscale", "diff", "events")}
-       for n in range(2, 6)},
+    **{
+        f"table{n}": {(m, x) for m in ("resnet18", "resnet50") for x in ("grayscale", "diff", "events")}
+        for n in range(2, 6)
+    },
     "table6": {(a, "all") for a in ("bojarski", "cnn_lstm", "resnet18", "resnet50_imagenet", "resnet50_random")},
 }
-SUBSETS = {"table1": "day_sun", "table2": "day", "table3": "day_sun", "table4": "evening", "table5": "night",
-           "table6": "all"}
+SUBSETS = {
+    "table1": "day_sun",
+    "table2": "day",
+    "table3": "day_sun",
+    "table4": "evening",
+    "table5": "night",
+    "table6": "all",
+}
 
 
 def grid(overrides: list[str]) -> list[list[str]]:
     """The jobs of a basic-sweeper multirun: one per combination of the sweep overrides' values."""
-    choices = [[f"{o.get_key_element()}={v}" for v in o.sweep_string_iterator()] if o.is_sweep_override()
-               else [o.input_line] for o in OverridesParser.create().parse_overrides(overrides)]
+    choices = [
+        [f"{o.get_key_element()}={v}" for v in o.sweep_string_iterator()] if o.is_sweep_override() else [o.input_line]
+        for o in OverridesParser.create().parse_overrides(overrides)
+    ]
     return [list(job) for job in itertools.product(*choices)]
 
 
@@ -105,9 +115,21 @@ def store(tmp_path):
 
 
 def add_run(client, experiment, table, row, column, seed, sweep, eva=None, rmse=None, status="FINISHED", **tags):
-    run = client.create_run(experiment, tags={"table": table, "row": row, "column": column, "seed": str(seed),
-                                              "sweep_id": sweep, "dataset": "synthetic", "dataset_kind": "synthetic",
-                                              "preset": "cpu", "init": "random", **tags})
+    run = client.create_run(
+        experiment,
+        tags={
+            "table": table,
+            "row": row,
+            "column": column,
+            "seed": str(seed),
+            "sweep_id": sweep,
+            "dataset": "synthetic",
+            "dataset_kind": "synthetic",
+            "preset": "cpu",
+            "init": "random",
+            **tags,
+        },
+    )
     if eva is not None:
         client.log_metric(run.info.run_id, "test/eva", eva)
         client.log_metric(run.info.run_id, "test/rmse_deg", rmse)
@@ -162,8 +184,15 @@ def test_table_files_show_ours_beside_the_paper_and_mark_missing_cells(store):
     md, csv_path = write_table(result, tmp / "results", command="evsteer-table table1")
     text = md.read_text()
     assert text.startswith("# Table 1: ResNet50 on the day_sun subset")
-    for needed in ("Dataset: synthetic (synthetic recordings", "Training preset: cpu", "Seeds: 0, 1", "Commit:",
-                   "Sweep: s", "`evsteer-table table1`", "not, and do not estimate, the paper's numbers"):
+    for needed in (
+        "Dataset: synthetic (synthetic recordings",
+        "Training preset: cpu",
+        "Seeds: 0, 1",
+        "Commit:",
+        "Sweep: s",
+        "`evsteer-table table1`",
+        "not, and do not estimate, the paper's numbers",
+    ):
         assert needed in text, needed
     line_50 = next(line for line in text.splitlines() if line.startswith("| 50 ms"))
     assert "0.805" in line_50 and "9.47°" in line_50 and "±" in line_50
@@ -181,15 +210,21 @@ def test_unavailable_imagenet_row_says_so_instead_of_a_number(store):
     client, experiment, _ = store
     for key in ("bojarski", "cnn_lstm", "resnet18", "resnet50_random"):
         add_run(client, experiment, "table6", key, "all", 0, "s6", eva=0.3, rmse=5.0)
-    add_run(client, experiment, "table6", "resnet50_imagenet", "all", 0, "s6",
-            unavailable="ImageNet weights unavailable")
+    add_run(
+        client, experiment, "table6", "resnet50_imagenet", "all", 0, "s6", unavailable="ImageNet weights unavailable"
+    )
     result = collect(client, load_table_spec("table6"))
     assert result.complete
     text = render_markdown(result, "evsteer-table table6")
     row = next(line for line in text.splitlines() if "ImageNet init" in line)
     assert "n/a (ImageNet weights unavailable)" in row and "0.826" in row
-    assert "| Input |" in text or "Input" in text.splitlines()[text.splitlines().index(next(
-        line for line in text.splitlines() if line.startswith("| Architecture")))]
+    assert (
+        "| Input |" in text
+        or "Input"
+        in text.splitlines()[
+            text.splitlines().index(next(line for line in text.splitlines() if line.startswith("| Architecture")))
+        ]
+    )
 
 
 def test_figures_are_written_from_predictions_and_loss_curves(store):
@@ -212,8 +247,11 @@ def test_figures_are_written_from_predictions_and_loss_curves(store):
     table6 = collect(client, load_table_spec("table6"), "f6")
     out = tmp / "figs"
     out.mkdir()
-    for path in (figure6(client, table1, out / "f6.png"), figure7(table1, out / "f7.png"),
-                 figure8(client, table6, out / "f8.png")):
+    for path in (
+        figure6(client, table1, out / "f6.png"),
+        figure7(table1, out / "f7.png"),
+        figure8(client, table6, out / "f8.png"),
+    ):
         assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 10_000
 
 
@@ -228,8 +266,19 @@ def test_a_random_init_fallback_never_stands_in_for_imagenet_weights(store):
     from evsteer.training.tracking import finished_run
 
     client, experiment, _ = store
-    run_id = add_run(client, experiment, "table1", "50", "events", 0, "s", eva=0.1, rmse=5.0, config_hash="abc",
-                     init_effective="random (ImageNet weights unavailable)")
+    run_id = add_run(
+        client,
+        experiment,
+        "table1",
+        "50",
+        "events",
+        0,
+        "s",
+        eva=0.1,
+        rmse=5.0,
+        config_hash="abc",
+        init_effective="random (ImageNet weights unavailable)",
+    )
     fallback = {"config_hash": "abc", "init_effective": "random (ImageNet weights unavailable)"}
     assert finished_run(client, experiment, fallback).info.run_id == run_id
     assert finished_run(client, experiment, {"config_hash": "abc"}) is None  # weights available now: train again

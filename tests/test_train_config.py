@@ -14,9 +14,18 @@ from evsteer.training.tracking import config_hash, run_name, run_tags
 from evsteer.training.train import ConfigError, check_config
 
 # The key of each group's node that says which option it holds, as that option's file sets it (a preset: `preset`).
-MARKS = {"dataset": "name", "subset": "name", "modality": "name", "preparation": "name", "model": "name",
-         "init": "name", "loss": "_target_", "trainer": "accelerator", "callbacks": "model_checkpoint._target_",
-         "logger": "_target_"}
+MARKS = {
+    "dataset": "name",
+    "subset": "name",
+    "modality": "name",
+    "preparation": "name",
+    "model": "name",
+    "init": "name",
+    "loss": "_target_",
+    "trainer": "accelerator",
+    "callbacks": "model_checkpoint._target_",
+    "logger": "_target_",
+}
 GROUPS = (*MARKS, "preset")
 
 
@@ -85,7 +94,12 @@ def test_groups_have_the_issue_options():
 def test_defaults_and_presets():
     cfg = compose_train(["paths.output_dir=/tmp/out"])
     assert (cfg.model.name, cfg.modality.name, cfg.modality.window_ms, cfg.subset.name, cfg.preset) == (
-        "resnet50", "events", 50, "day_sun", "cpu")
+        "resnet50",
+        "events",
+        50,
+        "day_sun",
+        "cpu",
+    )
     paper = compose_train(["preset=paper"])
     assert paper.optimizer.lr == 1e-4 and paper.data.batch_size == 32
     assert paper.trainer.max_epochs == 100 and paper.trainer.limit_train_batches == 2000
@@ -110,8 +124,9 @@ def test_invalid_choice_lists_the_options():
 def test_table_slot_takes_files_of_the_table_group(tmp_path):
     table_dir = tmp_path / "table"
     table_dir.mkdir()
-    (table_dir / "demo.yaml").write_text("# @package _global_\ntable:\n  name: demo\n  row: r1\n  column: c1\n"
-                                         "  sweep_id: abc\nmodel: {name: resnet18}\n")
+    (table_dir / "demo.yaml").write_text(
+        "# @package _global_\ntable:\n  name: demo\n  row: r1\n  column: c1\n  sweep_id: abc\nmodel: {name: resnet18}\n"
+    )
     cfg = compose_train([f"hydra.searchpath=[file://{tmp_path}]", "table=demo", "paths.output_dir=/tmp/out"])
     assert cfg.table.name == "demo" and cfg.model.name == "resnet18"
     tags = run_tags(cfg)
@@ -142,25 +157,45 @@ def test_tags_name_and_hash():
     cfg = compose_train(["model=resnet18", "subset=night", "modality=diff", "seed=3", "paths.output_dir=/tmp/a"])
     tags = run_tags(cfg)
     assert {k: tags[k] for k in ("subset", "modality", "window_ms", "model", "init", "preset", "seed")} == {
-        "subset": "night", "modality": "diff", "window_ms": "50", "model": "resnet18", "init": "random",
-        "preset": "cpu", "seed": "3"}
+        "subset": "night",
+        "modality": "diff",
+        "window_ms": "50",
+        "model": "resnet18",
+        "init": "random",
+        "preset": "cpu",
+        "seed": "3",
+    }
     assert run_name(tags) == "resnet18-random-diff50ms-night-cpu-seed3"
     fallback = {**tags, "init": "imagenet", "init_effective": "random (ImageNet weights unavailable)"}
     assert run_name(fallback) == "resnet18-imagenet-fallback-random-diff50ms-night-cpu-seed3"
     assert run_name({**tags, "init": "imagenet", "init_effective": "imagenet"}).startswith("resnet18-imagenet-diff")
     assert "table" not in tags
-    same = compose_train(["model=resnet18", "subset=night", "modality=diff", "seed=3", "paths.output_dir=/tmp/b",
-                          "data.num_workers=2", "logger.tracking_uri=http://elsewhere:5000"])
+    same = compose_train(
+        [
+            "model=resnet18",
+            "subset=night",
+            "modality=diff",
+            "seed=3",
+            "paths.output_dir=/tmp/b",
+            "data.num_workers=2",
+            "logger.tracking_uri=http://elsewhere:5000",
+        ]
+    )
     assert config_hash(same) == tags["config_hash"]
     for change in ("seed=4", "modality.window_ms=25", "optimizer.lr=0.01", "model=resnet50"):
-        other = compose_train(["model=resnet18", "subset=night", "modality=diff", "seed=3", change,
-                               "paths.output_dir=/tmp/a"])
+        other = compose_train(
+            ["model=resnet18", "subset=night", "modality=diff", "seed=3", change, "paths.output_dir=/tmp/a"]
+        )
         assert config_hash(other) != tags["config_hash"], change
 
 
 def test_cfg_job_prints_the_resolved_config():
-    out = subprocess.run([sys.executable, "-m", "evsteer.training.train", "--cfg", "job", "--resolve",
-                          "model=pilotnet", "preset=smoke"], capture_output=True, text=True, timeout=120)
+    out = subprocess.run(
+        [sys.executable, "-m", "evsteer.training.train", "--cfg", "job", "--resolve", "model=pilotnet", "preset=smoke"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert out.returncode == 0, out.stderr
     assert "name: pilotnet" in out.stdout and "tracking_uri: sqlite:///" in out.stdout
 

@@ -111,10 +111,22 @@ def test_datamodule_mirrors_training_batches_only():
 
 def fit(data, net, sequence_length=None, epochs=2):
     pl.seed_everything(0, workers=True)
-    module = SteeringRegressor(net(), MSELoss(), lambda p: torch.optim.Adam(p, lr=1e-3), data.denormalize,
-                               scheduler=lambda o: torch.optim.lr_scheduler.LambdaLR(o, InverseTimeDecay(1e-4)))
-    trainer = pl.Trainer(max_epochs=epochs, accelerator="cpu", deterministic=True, logger=False,
-                         enable_checkpointing=False, enable_progress_bar=False, enable_model_summary=False)
+    module = SteeringRegressor(
+        net(),
+        MSELoss(),
+        lambda p: torch.optim.Adam(p, lr=1e-3),
+        data.denormalize,
+        scheduler=lambda o: torch.optim.lr_scheduler.LambdaLR(o, InverseTimeDecay(1e-4)),
+    )
+    trainer = pl.Trainer(
+        max_epochs=epochs,
+        accelerator="cpu",
+        deterministic=True,
+        logger=False,
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+    )
     datamodule = SteeringDataModule(data, batch_size=16, sequence_length=sequence_length, seed=0)
     trainer.fit(module, datamodule=datamodule)
     fit_metrics = set(trainer.callback_metrics)
@@ -131,7 +143,8 @@ def test_fit_reports_metrics_in_degrees_and_is_deterministic():
     expected_rmse = np.sqrt(np.mean((predictions["truth_deg"] - predictions["prediction_deg"]) ** 2))
     assert metrics["test/rmse_deg"] == pytest.approx(expected_rmse, rel=1e-5)
     assert metrics["test/eva"] == pytest.approx(
-        explained_variance_score(predictions["truth_deg"], predictions["prediction_deg"]), rel=1e-5, abs=1e-6)
+        explained_variance_score(predictions["truth_deg"], predictions["prediction_deg"]), rel=1e-5, abs=1e-6
+    )
     assert {"train/loss", "val/loss", "val/rmse_deg", "val/eva"} <= fit_metrics
     again, _, _ = fit(data, lambda: PilotNet((1, 64, 64)))
     assert again == metrics

@@ -25,8 +25,9 @@ def smoke(root: Path, data_dir: Path, *extra: str) -> list[str]:
 
 
 def run_cli(*overrides: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "evsteer.training.train", *overrides], capture_output=True,
-                          text=True, timeout=600)
+    return subprocess.run(
+        [sys.executable, "-m", "evsteer.training.train", *overrides], capture_output=True, text=True, timeout=600
+    )
 
 
 def test_smoke_run_leaves_a_finished_mlflow_run(tmp_path, data_dir):
@@ -41,8 +42,14 @@ def test_smoke_run_leaves_a_finished_mlflow_run(tmp_path, data_dir):
     assert run.info.run_name == "resnet18-random-events50ms-day_sun-smoke-seed0"
     tags = run.data.tags
     assert {k: tags[k] for k in ("subset", "modality", "window_ms", "model", "init", "preset", "seed")} == {
-        "subset": "day_sun", "modality": "events", "window_ms": "50", "model": "resnet18", "init": "random",
-        "preset": "smoke", "seed": "0"}
+        "subset": "day_sun",
+        "modality": "events",
+        "window_ms": "50",
+        "model": "resnet18",
+        "init": "random",
+        "preset": "smoke",
+        "seed": "0",
+    }
     assert len(tags["config_hash"]) == 16
     params = run.data.params
     assert params["model.net.arch"] == "resnet18" and params["optimizer.lr"] == "0.0001"
@@ -63,11 +70,16 @@ def test_smoke_run_leaves_a_finished_mlflow_run(tmp_path, data_dir):
     assert any(p.name.startswith("best-epoch") for p in local.rglob("*.ckpt"))
 
 
-@pytest.mark.parametrize("overrides, message", [
-    (["model=pilotnet", "init=imagenet"], "model=pilotnet has none: use init=random"),
-    (["model=resnet50", "init=imagenet", "init.weights_path=/nonexistent/resnet50.pth"],
-     "/nonexistent/resnet50.pth: init.weights_path names no file"),
-])
+@pytest.mark.parametrize(
+    "overrides, message",
+    [
+        (["model=pilotnet", "init=imagenet"], "model=pilotnet has none: use init=random"),
+        (
+            ["model=resnet50", "init=imagenet", "init.weights_path=/nonexistent/resnet50.pth"],
+            "/nonexistent/resnet50.pth: init.weights_path names no file",
+        ),
+    ],
+)
 def test_cli_refuses_before_any_work(tmp_path, overrides, message):
     out = run_cli(*overrides, f"paths.root_dir={tmp_path}")
     assert out.returncode != 0
@@ -76,8 +88,9 @@ def test_cli_refuses_before_any_work(tmp_path, overrides, message):
 
 
 def in_process(root: Path, data_dir: Path, name: str, *extra: str) -> dict[str, float]:
-    cfg = compose_train(smoke(root, data_dir, "model=pilotnet", "modality=grayscale",
-                              f"paths.output_dir={root}/{name}", *extra))
+    cfg = compose_train(
+        smoke(root, data_dir, "model=pilotnet", "modality=grayscale", f"paths.output_dir={root}/{name}", *extra)
+    )
     return train(cfg)
 
 
@@ -91,8 +104,9 @@ def test_same_config_and_seed_give_the_same_test_metrics(tmp_path, data_dir):
 def test_resume_from_a_checkpoint_continues_the_same_run(tmp_path, data_dir):
     straight = in_process(tmp_path, data_dir, "straight", "trainer.max_epochs=2")
     in_process(tmp_path, data_dir, "first", "trainer.max_epochs=1")
-    resumed = in_process(tmp_path, data_dir, "resumed", "trainer.max_epochs=2",
-                         f"ckpt_path={tmp_path}/first/checkpoints/last.ckpt")
+    resumed = in_process(
+        tmp_path, data_dir, "resumed", "trainer.max_epochs=2", f"ckpt_path={tmp_path}/first/checkpoints/last.ckpt"
+    )
     assert resumed == straight
     client = MlflowClient(tracking_uri=f"sqlite:///{tmp_path}/mlflow.db")
     runs = client.search_runs([client.get_experiment_by_name("synthetic").experiment_id])

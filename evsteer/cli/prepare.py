@@ -8,8 +8,8 @@ import logging
 import hydra
 from omegaconf import DictConfig
 
-from evsteer.paths import CONF_DIR
 from evsteer.data.prepare import prepare
+from evsteer.paths import CONF_DIR
 
 log = logging.getLogger(__name__)
 
@@ -17,8 +17,17 @@ log = logging.getLogger(__name__)
 @hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="prepare")
 def main(cfg: DictConfig) -> None:
     data = prepare(cfg.dataset, cfg.subset.name, cfg.modality, cfg.preparation)
-    keys = ("modality", "window_us", "n_samples", "n_sequences", "label_stats", "event_clip", "prepared_now",
-            "prepare_timing_s", "cache_dir")
+    keys = (
+        "modality",
+        "window_us",
+        "n_samples",
+        "n_sequences",
+        "label_stats",
+        "event_clip",
+        "prepared_now",
+        "prepare_timing_s",
+        "cache_dir",
+    )
     summary = {k: data.info[k] for k in keys if k in data.info}
     summary["input_shape"] = list(data.input_shape)
     log.info("prepared %s", json.dumps(summary, indent=2))

@@ -45,6 +45,7 @@ class Interrupted(Exception):
 def run_child(command: list[str], env: dict[str, str]) -> int:
     """Run ``command`` and return its exit code; if this process is interrupted meanwhile (Ctrl-C or SIGTERM) the
     child is stopped too before the interruption propagates, so no training is left running unowned."""
+
     def stop(signum, frame):
         raise Interrupted(signal.Signals(signum).name)
 
@@ -77,14 +78,21 @@ def reproduce(table: str, overrides: list[str], command: str) -> int:
     """Run one table's sweep under a new sweep id, then write its table from that sweep; the sweep's exit code."""
     uri, results_dir, root = store_and_results(table, overrides)
     sweep_id = f"{table}-{dt.datetime.now(dt.UTC):%Y%m%dT%H%M%S%f}"
-    args = [f"table={table}", f"table.sweep_id={sweep_id}", f"hydra.sweep.dir={root}/multirun/{table}/{sweep_id}",
-            *overrides]
+    args = [
+        f"table={table}",
+        f"table.sweep_id={sweep_id}",
+        f"hydra.sweep.dir={root}/multirun/{table}/{sweep_id}",
+        *overrides,
+    ]
     print(f"evsteer-reproduce: sweep {sweep_id}: evsteer-train {shlex.join(args)}", flush=True)
     env = {**os.environ, "EVSTEER_COMMAND": command}
     code = run_child([sys.executable, "-m", "evsteer.training.train", *args], env)
     if code != 0:
-        print(f"evsteer-reproduce: the sweep of {table} failed (exit {code}); finished cells are kept, re-run the "
-              f"same command to resume", file=sys.stderr)
+        print(
+            f"evsteer-reproduce: the sweep of {table} failed (exit {code}); finished cells are kept, re-run the "
+            f"same command to resume",
+            file=sys.stderr,
+        )
     try:
         build_table(table, uri, results_dir, sweep_id, command)
     except ValueError as exc:  # no finished run in this sweep at all
@@ -109,8 +117,11 @@ def main(argv: list[str] | None = None) -> int:
     try:
         codes = [reproduce(t, overrides, command) for t in (tables if argv[0] == "all" else argv[:1])]
     except (Interrupted, KeyboardInterrupt):
-        print("evsteer-reproduce: interrupted; the sweep was stopped, finished cells are kept, re-run the same "
-              "command to resume", file=sys.stderr)
+        print(
+            "evsteer-reproduce: interrupted; the sweep was stopped, finished cells are kept, re-run the same "
+            "command to resume",
+            file=sys.stderr,
+        )
         return 130
     return max(codes)
 

@@ -1,8 +1,8 @@
 """evsteer-table TABLE [--sweep ID]: rebuild a paper table (and its figures) from the MLflow store, no training.
 
-    evsteer-table table1                       # the latest complete sweep of Table 1 -> results/table1.{md,csv}
-    evsteer-table table6 --sweep table6-20261212T101500123456
-    evsteer-table all --tracking-uri http://mlflow.example:5000
+evsteer-table table1                       # the latest complete sweep of Table 1 -> results/table1.{md,csv}
+evsteer-table table6 --sweep table6-20261212T101500123456
+evsteer-table all --tracking-uri http://mlflow.example:5000
 """
 
 from __future__ import annotations
@@ -25,8 +25,10 @@ def build_table(name: str, tracking_uri: str, results_dir: Path, sweep_id: str |
     client = MlflowClient(tracking_uri=tracking_uri)
     result = collect(client, load_table_spec(name), sweep_id)
     md, csv_path = write_table(result, results_dir, command)
-    print(f"wrote {md} and {csv_path} (sweep {result.sweep_id}, {len(result.runs)} runs"
-          f"{'' if result.complete else ', incomplete'})")
+    print(
+        f"wrote {md} and {csv_path} (sweep {result.sweep_id}, {len(result.runs)} runs"
+        f"{'' if result.complete else ', incomplete'})"
+    )
     if result.runs and name == "table1":
         print(f"wrote {figure6(client, result, results_dir / 'fig6_relative_error.png')}")
         print(f"wrote {figure7(result, results_dir / 'fig7_rmse_vs_integration_time.png')}")
@@ -36,14 +38,16 @@ def build_table(name: str, tracking_uri: str, results_dir: Path, sweep_id: str |
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="evsteer-table", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog="evsteer-table", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     tables = table_names()
     parser.add_argument("table", choices=tables + ("all",))
     parser.add_argument("--sweep", help="sweep id (default: the latest complete sweep)")
     parser.add_argument("--tracking-uri", help="MLflow store (default: the train config's logger.tracking_uri)")
-    parser.add_argument("--results-dir", type=Path,
-                        help="where tables and figures go (default: the train config's paths.results_dir)")
+    parser.add_argument(
+        "--results-dir", type=Path, help="where tables and figures go (default: the train config's paths.results_dir)"
+    )
     args = parser.parse_args(argv)
     command = "evsteer-table " + shlex.join(sys.argv[1:] if argv is None else argv)
     train = compose_train()  # where the store and the results are unless given

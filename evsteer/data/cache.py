@@ -72,15 +72,19 @@ def prepare_recording(
         t_origin, t_last = rec.host_span_us
         grid = WindowGrid(t_origin, spec.window_us, (t_last - t_origin) // spec.window_us)
         if grid.n < 1:
-            raise RecordingError(f"{path}: the recording spans {(t_last - t_origin) / 1e3:.1f} ms, shorter than one "
-                                 f"{spec.window_us / 1e3:g} ms window")
+            raise RecordingError(
+                f"{path}: the recording spans {(t_last - t_origin) / 1e3:.1f} ms, shorter than one "
+                f"{spec.window_us / 1e3:g} ms window"
+            )
         t_end = grid.t_end
         angle, kmh, valid = window_labels(t_end, steering, speed, spec.label_offset_us)
         if not valid.any():
-            raise RecordingError(f"{path}: no window has a steering sample {spec.label_offset_us / 1e3:g} ms after "
-                                 f"its end and a speed sample at its end (signals span "
-                                 f"{(steering[0][-1] - steering[0][0]) / 1e6:.1f} s and "
-                                 f"{(speed[0][-1] - speed[0][0]) / 1e6:.1f} s)")
+            raise RecordingError(
+                f"{path}: no window has a steering sample {spec.label_offset_us / 1e3:g} ms after "
+                f"its end and a speed sample at its end (signals span "
+                f"{(steering[0][-1] - steering[0][0]) / 1e6:.1f} s and "
+                f"{(speed[0][-1] - speed[0][0]) / 1e6:.1f} s)"
+            )
         with atomic_path(out_path) as tmp, h5py.File(tmp, "w") as f:
             f.attrs["recording"] = str(path)
             f.attrs["spec"] = json.dumps(asdict(spec))

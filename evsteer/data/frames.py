@@ -32,7 +32,9 @@ def crop(images: np.ndarray, box: Sequence[int] | None) -> np.ndarray:
     top, left, height, width = (int(v) for v in box)
     h, w = images.shape[-2:]
     if top < 0 or left < 0 or height <= 0 or width <= 0 or top + height > h or left + width > w:
-        raise ValueError(f"crop (top={top}, left={left}, height={height}, width={width}) does not fit a {w} x {h} image")
+        raise ValueError(
+            f"crop (top={top}, left={left}, height={height}, width={width}) does not fit a {w} x {h} image"
+        )
     return images[..., top : top + height, left : left + width]
 
 

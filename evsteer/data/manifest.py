@@ -71,12 +71,21 @@ def write_manifest(path: str | os.PathLike, entries: Iterable[ManifestEntry]) ->
         for e in entries:
             file = Path(e.file)
             rel = os.path.relpath(file, path.parent) if file.is_absolute() else str(file)
-            writer.writerow([rel, e.subset, "" if e.seed is None else e.seed,
-                             "" if e.duration_s is None else f"{e.duration_s:g}", e.config_hash or ""])
+            writer.writerow(
+                [
+                    rel,
+                    e.subset,
+                    "" if e.seed is None else e.seed,
+                    "" if e.duration_s is None else f"{e.duration_s:g}",
+                    e.config_hash or "",
+                ]
+            )
     return path
 
 
-def select_subset(entries: Sequence[ManifestEntry], subset: str, source: str | os.PathLike = "manifest") -> list[ManifestEntry]:
+def select_subset(
+    entries: Sequence[ManifestEntry], subset: str, source: str | os.PathLike = "manifest"
+) -> list[ManifestEntry]:
     """Entries of one lighting subset, or all of them for ``"all"``."""
     if subset != ALL and subset not in SUBSETS:
         raise ManifestError(f"{source}: unknown subset '{subset}' (choose from {', '.join(SUBSETS + (ALL,))})")
@@ -93,8 +102,9 @@ class ManifestDataset:
 
     kind: ClassVar[str] = "manifest"
 
-    def __init__(self, name: str, manifest: str | os.PathLike, root: str | os.PathLike | None = None,
-                 size: str | None = None) -> None:
+    def __init__(
+        self, name: str, manifest: str | os.PathLike, root: str | os.PathLike | None = None, size: str | None = None
+    ) -> None:
         """``size`` is the synthetic dataset's size that a training preset may set (``preset=smoke``); recordings
         listed in a manifest are as long as they are, so it is accepted and unused here."""
         self.name, self.manifest, self.root = name, Path(manifest), None if root is None else Path(root)

@@ -46,10 +46,17 @@ def prepare(dataset: DictConfig, subset: str, modality: DictConfig, preparation:
     cache_dir = Path(prep["cache_dir"])
     caches, timing = ensure_caches(files, spec, representation, cache_dir, prep["n_jobs"])
     data = assemble(caches, spec, representation, rules)
-    data.info.update({
-        "dataset": str(dataset.name), "manifest": str(manifest), "subset": subset,
-        "recordings": [str(f) for f in files], "subsets": [e.subset for e in chosen],
-        "cache_dir": str(cache_dir), "prepared_now": len(timing) > 0, "prepare_timing_s": timing,
-        "config": {"modality": OmegaConf.to_container(modality, resolve=True), "preparation": prep},
-    })
+    data.info.update(
+        {
+            "dataset": str(dataset.name),
+            "manifest": str(manifest),
+            "subset": subset,
+            "recordings": [str(f) for f in files],
+            "subsets": [e.subset for e in chosen],
+            "cache_dir": str(cache_dir),
+            "prepared_now": len(timing) > 0,
+            "prepare_timing_s": timing,
+            "config": {"modality": OmegaConf.to_container(modality, resolve=True), "preparation": prep},
+        }
+    )
     return data

@@ -17,8 +17,9 @@ from evsteer.data.split import LabelNormalizer, alternating_sequences, choose_va
 SPLITS = ("train", "val", "test")
 
 
-def assemble(caches: list[Path], spec: RecordingSpec, representation: Representation,
-             protocol: Protocol) -> PreparedData:
+def assemble(
+    caches: list[Path], spec: RecordingSpec, representation: Representation, protocol: Protocol
+) -> PreparedData:
     """The train/val/test samples of the cached recordings under ``protocol``, inputs scaled as fitted on the
     training windows."""
     columns = defaultdict(list)
@@ -76,9 +77,15 @@ def assemble(caches: list[Path], spec: RecordingSpec, representation: Representa
     for name, idx in selected.items():
         labels = c["labels_deg"][idx].astype(np.float32)
         splits[name] = SampleSet(
-            name=name, labels_deg=labels, labels_norm=normalizer.normalize(labels),
-            speed_kmh=c["speed_kmh"][idx].astype(np.float32), t_us=c["t_us"][idx].astype(np.int64),
-            recording=c["recording"][idx], sequence=c["sequence"][idx], window=c["window"][idx], store=store,
+            name=name,
+            labels_deg=labels,
+            labels_norm=normalizer.normalize(labels),
+            speed_kmh=c["speed_kmh"][idx].astype(np.float32),
+            t_us=c["t_us"][idx].astype(np.int64),
+            recording=c["recording"][idx],
+            sequence=c["sequence"][idx],
+            window=c["window"][idx],
+            store=store,
             mirror=protocol.mirror if name == "train" else 0.0,
         )
     info = {

@@ -24,8 +24,9 @@ class InputStore:
     dropped when pickled, so the store can travel to DataLoader worker processes.
     """
 
-    def __init__(self, files: list[Path], representation: Representation, rows: list[np.ndarray],
-                 first_window: np.ndarray) -> None:
+    def __init__(
+        self, files: list[Path], representation: Representation, rows: list[np.ndarray], first_window: np.ndarray
+    ) -> None:
         self.files = [str(f) for f in files]
         self.representation = representation
         self.rows = rows

@@ -52,8 +52,13 @@ class RecordingSpec:
     def key(self, recording: Path) -> str:
         """Changes with any setting, the code's cache version, and the recording's name, size and mtime."""
         stat = recording.stat()
-        material = {"version": CACHE_VERSION, "spec": asdict(self), "recording": recording.name,
-                    "size": stat.st_size, "mtime_ns": stat.st_mtime_ns}
+        material = {
+            "version": CACHE_VERSION,
+            "spec": asdict(self),
+            "recording": recording.name,
+            "size": stat.st_size,
+            "mtime_ns": stat.st_mtime_ns,
+        }
         return stable_hash(material)
 
     def spans(self, n_windows: int) -> Iterator[tuple[int, int]]:
@@ -66,8 +71,16 @@ class RecordingSpec:
     def create_dataset(self, f: h5py.File, name: str, shape: tuple, dtype: object, **kw: object) -> h5py.Dataset:
         """A dataset chunked by ``chunk_windows`` rows and compressed as configured."""
         rows = max(1, min(self.chunk_windows, shape[0])) if shape[0] else self.chunk_windows
-        return f.create_dataset(name, shape, dtype=dtype, chunks=(rows,) + shape[1:], compression=self.compression,
-                                compression_opts=self.compression_level, shuffle=self.compression is not None, **kw)
+        return f.create_dataset(
+            name,
+            shape,
+            dtype=dtype,
+            chunks=(rows,) + shape[1:],
+            compression=self.compression,
+            compression_opts=self.compression_level,
+            shuffle=self.compression is not None,
+            **kw,
+        )
 
 
 @dataclass(frozen=True)
@@ -92,8 +105,9 @@ def _guard_us(value: object) -> int:
 
 
 def _filter(node: Mapping) -> SampleFilter:
-    return SampleFilter(node.get("min_speed_kmh"), node.get("small_angle_deg"),
-                        float(node.get("small_angle_keep", 1.0)))
+    return SampleFilter(
+        node.get("min_speed_kmh"), node.get("small_angle_deg"), float(node.get("small_angle_keep", 1.0))
+    )
 
 
 def recording_spec(prep: Mapping, cache_kind: str, window_us: int) -> RecordingSpec:
@@ -110,8 +124,9 @@ def recording_spec(prep: Mapping, cache_kind: str, window_us: int) -> RecordingS
         raise PreparationError(f"preparation.crop: {exc}") from None
     in_h, in_w = (SENSOR_HEIGHT, SENSOR_WIDTH) if box is None else box[2:]
     if len(size) != 2 or not (0 < size[0] <= in_h and 0 < size[1] <= in_w):
-        raise PreparationError(f"preparation.output_size {list(size)} must be 2 positive sizes within the "
-                               f"{in_h} x {in_w} crop")
+        raise PreparationError(
+            f"preparation.output_size {list(size)} must be 2 positive sizes within the {in_h} x {in_w} crop"
+        )
     return RecordingSpec(
         source=cache_kind,
         window_us=window_us,

@@ -8,7 +8,9 @@ from dataclasses import dataclass
 import numpy as np
 
 
-def alternating_sequences(t_start: np.ndarray, t_origin: int, train_us: int, test_us: int) -> tuple[np.ndarray, np.ndarray]:
+def alternating_sequences(
+    t_start: np.ndarray, t_origin: int, train_us: int, test_us: int
+) -> tuple[np.ndarray, np.ndarray]:
     """Sequence of each window of one recording, cut from ``t_origin`` as train_us train, test_us test, train, ...
 
     A window belongs to the sequence its start falls in. Returns ``(sequence id, is_train)``; ids count the
@@ -22,8 +24,9 @@ def alternating_sequences(t_start: np.ndarray, t_origin: int, train_us: int, tes
     return 2 * cycle + (~is_train), is_train
 
 
-def near_boundary(t_start: np.ndarray, t_end: np.ndarray, t_origin: int, train_us: int, test_us: int,
-                  guard_us: int) -> np.ndarray:
+def near_boundary(
+    t_start: np.ndarray, t_end: np.ndarray, t_origin: int, train_us: int, test_us: int, guard_us: int
+) -> np.ndarray:
     """Windows that come within ``guard_us`` of another sequence (as cut by ``alternating_sequences``): their
     label (taken after the window end) or a recurrent model's context (before its start) could reach across a
     train/test boundary. All False when ``guard_us`` is 0."""
@@ -81,7 +84,7 @@ class LabelNormalizer:
     trim_sigma: float
 
     @classmethod
-    def fit(cls, train_deg: np.ndarray, trim_sigma: float) -> "LabelNormalizer":
+    def fit(cls, train_deg: np.ndarray, trim_sigma: float) -> LabelNormalizer:
         if len(train_deg) == 0:
             raise ValueError("no training samples to fit the label normalisation on")
         if trim_sigma <= 0:
@@ -94,7 +97,9 @@ class LabelNormalizer:
         return self.trim_sigma * self.std_deg
 
     def normalize(self, deg: np.ndarray) -> np.ndarray:
-        return np.clip((np.asarray(deg, np.float64) - self.mean_deg) / self.half_range_deg, -1.0, 1.0).astype(np.float32)
+        return np.clip((np.asarray(deg, np.float64) - self.mean_deg) / self.half_range_deg, -1.0, 1.0).astype(
+            np.float32
+        )
 
     def denormalize(self, norm: np.ndarray) -> np.ndarray:
         return (np.asarray(norm, np.float64) * self.half_range_deg + self.mean_deg).astype(np.float32)

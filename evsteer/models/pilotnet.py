@@ -2,9 +2,9 @@
 
 Five convolutions (24, 36, 48 filters of 5x5 at stride 2; 64, 64 of 3x3 at stride 1, no padding, ReLU) and fully
 connected layers 100 -> 50 -> 10 -> 1. Open choices, as made here: the input is our grayscale frame (1 channel)
-instead of the original 66 x 200 YUV image, so the first FC layer's width follows the input size (1152 at 66 x 200, drawn as 1164 in the paper);
-ReLU after every hidden layer; no normalisation layer (our inputs are already in [0, 1]). The unpadded convolutions
-need an input of at least 61 x 61 pixels.
+instead of the original 66 x 200 YUV image, so the first FC layer's width follows the input size (1152 at
+66 x 200, drawn as 1164 in the paper); ReLU after every hidden layer; no normalisation layer (our inputs are
+already in [0, 1]). The unpadded convolutions need an input of at least 61 x 61 pixels.
 """
 
 from __future__ import annotations

@@ -77,8 +77,9 @@ def table_runs(client: MlflowClient, table: str) -> list[Run]:
     if not experiments:
         return []
     return list(
-        client.search_runs(experiments, filter_string=f"tags.table = '{table}' and attributes.status = 'FINISHED'",
-                           max_results=50_000)
+        client.search_runs(
+            experiments, filter_string=f"tags.table = '{table}' and attributes.status = 'FINISHED'", max_results=50_000
+        )
     )
 
 
@@ -109,12 +110,15 @@ def collect(client: MlflowClient, spec: TableSpec, sweep_id: str | None = None) 
             by_sweep[sweep].append(run)
     if sweep_id is not None:
         if sweep_id not in by_sweep:
-            raise ValueError(f"no finished runs of {spec.name} in sweep '{sweep_id}' "
-                             f"(sweeps: {', '.join(sorted(by_sweep)) or 'none'})")
+            raise ValueError(
+                f"no finished runs of {spec.name} in sweep '{sweep_id}' "
+                f"(sweeps: {', '.join(sorted(by_sweep)) or 'none'})"
+            )
         chosen = sweep_id
     elif not by_sweep:
         return TableResult(spec, None, {key: Cell() for key in spec.cells}, [])
     else:
+
         def started(sweep: str) -> int:
             return max(r.info.start_time or 0 for r in by_sweep[sweep])
 

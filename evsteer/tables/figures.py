@@ -34,16 +34,22 @@ def relative_error_by_angle(truth: np.ndarray, prediction: np.ndarray) -> tuple[
     nonzero = magnitude > 0
     relative = np.abs(prediction - truth)[nonzero] / magnitude[nonzero]
     which = np.digitize(magnitude[nonzero], ANGLE_BINS) - 1
-    medians = np.array([np.median(relative[which == b]) if np.any(which == b) else np.nan
-                        for b in range(len(ANGLE_BINS) - 1)])
+    medians = np.array(
+        [np.median(relative[which == b]) if np.any(which == b) else np.nan for b in range(len(ANGLE_BINS) - 1)]
+    )
     return np.sqrt(ANGLE_BINS[:-1].clip(min=0.5) * ANGLE_BINS[1:]), medians
 
 
 def _save(fig, result: TableResult, path: Path) -> Path:
     """Label the figure with where our numbers come from, write it as PNG and free it."""
     data = ", ".join(result.tag_values("dataset")) or "unknown data"
-    fig.text(0.01, 0.01, f"ours: {data}, preset {', '.join(result.tag_values('preset'))}, sweep {result.sweep_id}",
-             fontsize=7, color="gray")
+    fig.text(
+        0.01,
+        0.01,
+        f"ours: {data}, preset {', '.join(result.tag_values('preset'))}, sweep {result.sweep_id}",
+        fontsize=7,
+        color="gray",
+    )
     fig.tight_layout(rect=(0, 0.03, 1, 1))
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -60,8 +66,12 @@ def figure6(client: MlflowClient, table1: TableResult, path: Path) -> Path:
         truth, pred = zip(*(predictions(client, r.info.run_id) for r in cell.runs))
         centres, medians = relative_error_by_angle(np.concatenate(truth), np.concatenate(pred))
         ax.plot(centres, medians, marker="o", label=f"T = {row.label}")
-    ax.set(xscale="log", xlabel="|ground-truth steering angle| (deg)", ylabel="median relative error",
-           title="Fig. 6: relative error vs ground-truth angle (ours)")
+    ax.set(
+        xscale="log",
+        xlabel="|ground-truth steering angle| (deg)",
+        ylabel="median relative error",
+        title="Fig. 6: relative error vs ground-truth angle (ours)",
+    )
     ax.legend()
     return _save(fig, table1, path)
 
@@ -77,7 +87,9 @@ def figure7(table1: TableResult, path: Path) -> Path:
     fig, ax = plt.subplots(figsize=(6, 4))
     ax.plot(times, [spec.paper[(r.key, column)][1] for r in spec.rows], "s--", label="paper (DDD17)")
     ax.errorbar(times, mean, yerr=std, fmt="o-", capsize=3, label="ours")
-    ax.set(xscale="log", xlabel="integration time T (ms)", ylabel="RMSE (deg)", title="Fig. 7: RMSE vs integration time")
+    ax.set(
+        xscale="log", xlabel="integration time T (ms)", ylabel="RMSE (deg)", title="Fig. 7: RMSE vs integration time"
+    )
     ax.set_xticks(times, [f"{t:g}" for t in times])
     ax.legend()
     return _save(fig, table1, path)
@@ -93,9 +105,16 @@ def figure8(client: MlflowClient, table6: TableResult, path: Path) -> Path:
             ax.plot([], [], " ", label=f"{label}: {cell.unavailable}")
         for run in cell.runs:
             history = sorted(client.get_metric_history(run.info.run_id, "train/loss"), key=lambda m: m.step)
-            ax.plot([m.step for m in history], [m.value for m in history], marker=".",
-                    label=f"{label} (seed {run.data.tags.get('seed')})")
-    ax.set(xlabel="training step", ylabel="training loss (normalised MSE)",
-           title="Fig. 8: ResNet50 training loss, ImageNet vs random init")
+            ax.plot(
+                [m.step for m in history],
+                [m.value for m in history],
+                marker=".",
+                label=f"{label} (seed {run.data.tags.get('seed')})",
+            )
+    ax.set(
+        xlabel="training step",
+        ylabel="training loss (normalised MSE)",
+        title="Fig. 8: ResNet50 training loss, ImageNet vs random init",
+    )
     ax.legend()
     return _save(fig, table6, path)

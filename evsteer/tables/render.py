@@ -40,11 +40,13 @@ def header_lines(result: TableResult, command: str) -> list[str]:
         f"- Commit: {', '.join(result.tag_values('git_commit')) or 'unknown'}",
         f"- Sweep: {result.sweep_id or 'none'} ({len(result.runs)} finished runs)",
         f"- Produced by: {', '.join(f'`{c}`' for c in result.tag_values('command')) or 'unknown'}",
-        f"- Table written {dt.datetime.now(dt.timezone.utc):%Y-%m-%d %H:%M} UTC by `{command}`",
+        f"- Table written {dt.datetime.now(dt.UTC):%Y-%m-%d %H:%M} UTC by `{command}`",
     ]
     if "synthetic" in kinds:
-        lines.append("- These are numbers on synthetic recordings: they are not, and do not estimate, the paper's "
-                     "numbers on DDD17 (shown beside them for the ranking only).")
+        lines.append(
+            "- These are numbers on synthetic recordings: they are not, and do not estimate, the paper's "
+            "numbers on DDD17 (shown beside them for the ranking only)."
+        )
     return lines
 
 
@@ -80,13 +82,25 @@ def write_table(result: TableResult, results_dir: Path, command: str) -> tuple[P
     path = results_dir / f"{result.spec.name}.csv"
     with open(path, "w", newline="") as f:
         writer = csv.writer(f)
-        writer.writerow(["table", "row", "column", "metric", "ours_mean", "ours_std", "n_seeds", "paper", "status",
-                         "run_ids"])
+        writer.writerow(
+            ["table", "row", "column", "metric", "ours_mean", "ours_std", "n_seeds", "paper", "status", "run_ids"]
+        )
         for (row, col), cell in result.cells.items():
             status = "unavailable: " + cell.unavailable if cell.unavailable else ("ok" if cell.runs else MISSING)
             for metric, paper in zip(("eva", "rmse_deg"), result.spec.paper[(row, col)]):
                 mean, std = cell.mean(metric), cell.std(metric)
-                writer.writerow([result.spec.name, row, col, metric, "" if mean is None else f"{mean:.6g}",
-                                 "" if std is None else f"{std:.6g}", len(cell.values(metric)), paper, status,
-                                 " ".join(r.info.run_id for r in cell.runs)])
+                writer.writerow(
+                    [
+                        result.spec.name,
+                        row,
+                        col,
+                        metric,
+                        "" if mean is None else f"{mean:.6g}",
+                        "" if std is None else f"{std:.6g}",
+                        len(cell.values(metric)),
+                        paper,
+                        status,
+                        " ".join(r.info.run_id for r in cell.runs),
+                    ]
+                )
     return md, path

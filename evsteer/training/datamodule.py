@@ -20,8 +20,12 @@ class SampleBatches(Dataset):
     label), ``y_deg``, ``index``; the samples flagged in ``mirrored`` are served as ``mirror_drive`` makes them,
     their labels normalised by ``normalize``."""
 
-    def __init__(self, samples: Any, sequence_length: int | None = None,
-                 normalize: Callable[[np.ndarray], np.ndarray] | None = None) -> None:
+    def __init__(
+        self,
+        samples: Any,
+        sequence_length: int | None = None,
+        normalize: Callable[[np.ndarray], np.ndarray] | None = None,
+    ) -> None:
         self.samples, self.sequence_length, self.normalize = samples, sequence_length, normalize
         self.labels_norm = np.asarray(samples.labels_norm, dtype=np.float32)
         self.labels_deg = np.asarray(samples.labels_deg, dtype=np.float32)
@@ -58,8 +62,16 @@ class EpochBatches(Sampler[list[int]]):
     Lightning calls ``set_epoch``, so an epoch's order does not depend on what ran before it. With ``mirror`` > 0
     each batch comes as (indices, mirrored flags), each flag set with that probability, drawn from the same key."""
 
-    def __init__(self, n: int, batch_size: int, shuffle: bool, seed: int = 0, drop_last: bool = False,
-                 per_epoch: bool = True, mirror: float = 0.0) -> None:
+    def __init__(
+        self,
+        n: int,
+        batch_size: int,
+        shuffle: bool,
+        seed: int = 0,
+        drop_last: bool = False,
+        per_epoch: bool = True,
+        mirror: float = 0.0,
+    ) -> None:
         self.n, self.batch_size, self.shuffle, self.seed, self.drop_last = n, batch_size, shuffle, seed, drop_last
         self.per_epoch, self.mirror = per_epoch, mirror
         self.epoch = 0
@@ -76,8 +88,8 @@ class EpochBatches(Sampler[list[int]]):
         order = rng.permutation(self.n) if self.shuffle else np.arange(self.n)
         mirrored = rng.random(self.n) < self.mirror
         for start in range(0, len(self) * self.batch_size, self.batch_size):
-            batch = order[start:start + self.batch_size].tolist()
-            yield (batch, mirrored[start:start + self.batch_size].tolist()) if self.mirror > 0 else batch
+            batch = order[start : start + self.batch_size].tolist()
+            yield (batch, mirrored[start : start + self.batch_size].tolist()) if self.mirror > 0 else batch
 
 
 class SteeringDataModule(pl.LightningDataModule):
@@ -104,8 +116,9 @@ class SteeringDataModule(pl.LightningDataModule):
         return DataLoader(
             SampleBatches(samples, self.sequence_length, normalize=self.data.normalizer.normalize),
             batch_size=None,
-            sampler=EpochBatches(len(samples), batch_size, shuffle, self.seed, per_epoch=per_epoch,
-                                 mirror=samples.mirror),
+            sampler=EpochBatches(
+                len(samples), batch_size, shuffle, self.seed, per_epoch=per_epoch, mirror=samples.mirror
+            ),
             num_workers=self.num_workers,
             persistent_workers=self.num_workers > 0,
         )

@@ -26,10 +26,23 @@ from evsteer.common import stable_hash
 
 # Keys that say where things go or how fast they run, not what is computed: left out of ``config_hash``.
 BOOKKEEPING_KEYS = (
-    "hydra", "paths", "logger", "ckpt_path", "table.sweep_id", "data.num_workers", "data.eval_batch_size",
-    "trainer.enable_progress_bar", "trainer.log_every_n_steps", "callbacks.model_checkpoint.dirpath",
-    "preparation.cache_dir", "preparation.n_jobs", "preparation.read_span_s", "preparation.chunk_windows",
-    "preparation.compression", "preparation.compression_level", "dataset.n_jobs",
+    "hydra",
+    "paths",
+    "logger",
+    "ckpt_path",
+    "table.sweep_id",
+    "data.num_workers",
+    "data.eval_batch_size",
+    "trainer.enable_progress_bar",
+    "trainer.log_every_n_steps",
+    "callbacks.model_checkpoint.dirpath",
+    "preparation.cache_dir",
+    "preparation.n_jobs",
+    "preparation.read_span_s",
+    "preparation.chunk_windows",
+    "preparation.compression",
+    "preparation.compression_level",
+    "dataset.n_jobs",
 )
 
 
@@ -81,10 +94,19 @@ def code_version() -> str:
     process, when the code was loaded, so that every job of a sweep names the code it really ran."""
     root = Path(__file__).resolve().parents[2]
     try:
-        commit = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], cwd=root, capture_output=True, text=True,
-                                check=True, timeout=10).stdout.strip()
-        dirty = bool(subprocess.run(["git", "status", "--porcelain", "--", "evsteer", "conf", "experiments"], cwd=root,
-                                    capture_output=True, text=True, check=True, timeout=10).stdout.strip())
+        commit = subprocess.run(
+            ["git", "rev-parse", "--short=12", "HEAD"], cwd=root, capture_output=True, text=True, check=True, timeout=10
+        ).stdout.strip()
+        dirty = bool(
+            subprocess.run(
+                ["git", "status", "--porcelain", "--", "evsteer", "conf", "experiments"],
+                cwd=root,
+                capture_output=True,
+                text=True,
+                check=True,
+                timeout=10,
+            ).stdout.strip()
+        )
     except (OSError, subprocess.SubprocessError):
         return "unknown"
     return commit + ("-dirty" if dirty else "")
@@ -129,11 +151,20 @@ def finished_run(client: MlflowClient, experiment_id: str, tags: Mapping[str, st
     """The latest finished run that computed this config (same ``config_hash`` and the same effective init: a
     random-init fallback never stands in for ImageNet weights) and has test metrics, if any."""
     runs = client.search_runs(
-        [experiment_id], filter_string=f"tags.config_hash = '{tags['config_hash']}' and attributes.status = 'FINISHED'",
+        [experiment_id],
+        filter_string=f"tags.config_hash = '{tags['config_hash']}' and attributes.status = 'FINISHED'",
         order_by=["attributes.start_time DESC"],
     )
-    return next((r for r in runs if "test/rmse_deg" in r.data.metrics and not r.data.tags.get("unavailable")
-                 and r.data.tags.get("init_effective") == tags.get("init_effective")), None)
+    return next(
+        (
+            r
+            for r in runs
+            if "test/rmse_deg" in r.data.metrics
+            and not r.data.tags.get("unavailable")
+            and r.data.tags.get("init_effective") == tags.get("init_effective")
+        ),
+        None,
+    )
 
 
 def adopt_run(client: MlflowClient, run: Any, sweep_id: str | None) -> None:
@@ -158,12 +189,15 @@ def run_name(tags: Mapping[str, str]) -> str:
     init = tags["init"]
     if tags.get("init_effective", "").startswith("random") and init != "random":
         init = f"{init}-fallback-random"
-    return (f"{tags['model']}-{init}-{tags['modality']}{tags['window_ms']}ms-{tags['subset']}-"
-            f"{tags['preset']}-seed{tags['seed']}")
+    return (
+        f"{tags['model']}-{init}-{tags['modality']}{tags['window_ms']}ms-{tags['subset']}-"
+        f"{tags['preset']}-seed{tags['seed']}"
+    )
 
 
 def flat_params(cfg: DictConfig) -> dict[str, Any]:
     """The resolved config as MLflow params with dotted keys, as on the command line (``model.net.arch``)."""
+
     def walk(node: Any, prefix: str) -> Iterator[tuple[str, Any]]:
         if isinstance(node, dict) and node:
             for key, value in node.items():

@@ -1,10 +1,10 @@
 """``evsteer-train``: prepare the samples, train and test one model, track everything in MLflow.
 
-    evsteer-train                                     # synthetic data, day_sun, events @ 50 ms, ResNet50, cpu preset
-    evsteer-train model=resnet18 modality=diff subset=night preset=smoke
-    evsteer-train modality.window_ms=10 seed=3 logger.log_model=true
-    evsteer-train ckpt_path=/path/to/last.ckpt        # resume
-    evsteer-train --cfg job                           # show the resolved config
+evsteer-train                                     # synthetic data, day_sun, events @ 50 ms, ResNet50, cpu preset
+evsteer-train model=resnet18 modality=diff subset=night preset=smoke
+evsteer-train modality.window_ms=10 seed=3 logger.log_model=true
+evsteer-train ckpt_path=/path/to/last.ckpt        # resume
+evsteer-train --cfg job                           # show the resolved config
 """
 
 from __future__ import annotations
@@ -29,7 +29,6 @@ from evsteer.paths import CONF_DIR
 from evsteer.training import tracking
 from evsteer.training.datamodule import SteeringDataModule
 from evsteer.training.module import SteeringRegressor
-
 
 log = logging.getLogger(__name__)
 
@@ -64,8 +63,12 @@ def build_module(cfg: DictConfig, data: Any, imagenet_state: dict | None) -> Ste
     net_kwargs = {"imagenet_state": imagenet_state} if imagenet_state is not None else {}
     net = instantiate(cfg.model.net, _partial_=True)(input_shape=tuple(data.input_shape), **net_kwargs)
     return SteeringRegressor(
-        net, loss=instantiate(cfg.loss), optimizer=instantiate(cfg.optimizer), denormalize=data.denormalize,
-        scheduler=instantiate(cfg.scheduler), scheduler_interval=cfg.scheduler_interval,
+        net,
+        loss=instantiate(cfg.loss),
+        optimizer=instantiate(cfg.optimizer),
+        denormalize=data.denormalize,
+        scheduler=instantiate(cfg.scheduler),
+        scheduler_interval=cfg.scheduler_interval,
     )
 
 
@@ -121,7 +124,8 @@ def train(cfg: DictConfig) -> dict[str, float]:
     in_table = OmegaConf.select(cfg, "table") is not None
     if in_table:
         experiment_id = tracking.ensure_experiment(
-            cfg.logger.tracking_uri, cfg.logger.experiment_name, cfg.logger.artifact_location)
+            cfg.logger.tracking_uri, cfg.logger.experiment_name, cfg.logger.artifact_location
+        )
         client = MlflowClient(tracking_uri=cfg.logger.tracking_uri)
         if unavailable:
             tracking.record_unavailable(client, experiment_id, tags, unavailable.split(":")[0])
@@ -130,8 +134,9 @@ def train(cfg: DictConfig) -> dict[str, float]:
         done = tracking.finished_run(client, experiment_id, tags)
         if done is not None:
             tracking.adopt_run(client, done, tags.get("sweep_id"))
-            log.info("%s: finished run %s has this config, not training again", tracking.run_name(tags),
-                     done.info.run_id)
+            log.info(
+                "%s: finished run %s has this config, not training again", tracking.run_name(tags), done.info.run_id
+            )
             return {k: v for k, v in done.data.metrics.items() if k.startswith("test/")}
     output_dir = Path(cfg.paths.output_dir)
     output_dir.mkdir(parents=True, exist_ok=True)
@@ -154,7 +159,9 @@ def train(cfg: DictConfig) -> dict[str, float]:
         client.update_run(run_id, status="RUNNING")  # fit's teardown marked the run finished; the test is to come
         trainer.test(module, datamodule=datamodule, ckpt_path="best")
         predictions = tracking.write_predictions(
-            output_dir / "test_predictions.csv", data.split("test"), module.test_predictions,
+            output_dir / "test_predictions.csv",
+            data.split("test"),
+            module.test_predictions,
             recordings=data.info.get("recordings"),
         )
         client.log_artifact(run_id, str(predictions))

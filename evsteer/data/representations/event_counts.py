@@ -88,8 +88,9 @@ class EventCounts(Representation):
         super().__post_init__()
         positive(self.percentile, "preparation.event_percentile")
         if self.scaling not in EVENT_SCALINGS:
-            raise PreparationError(f"preparation.event_scaling must be one of {', '.join(EVENT_SCALINGS)}, "
-                                   f"got '{self.scaling}'")
+            raise PreparationError(
+                f"preparation.event_scaling must be one of {', '.join(EVENT_SCALINGS)}, got '{self.scaling}'"
+            )
 
     def write_cache(
         self, rec: Recording, f: h5py.File, grid: WindowGrid, spec: RecordingSpec, timing: MutableMapping[str, float]

@@ -23,8 +23,9 @@ class GrayscaleDiff(Grayscale):
     def __post_init__(self) -> None:
         super().__post_init__()
         if self.scaling not in DIFF_SCALINGS:
-            raise PreparationError(f"preparation.diff_scaling must be one of {', '.join(DIFF_SCALINGS)}, "
-                                   f"got '{self.scaling}'")
+            raise PreparationError(
+                f"preparation.diff_scaling must be one of {', '.join(DIFF_SCALINGS)}, got '{self.scaling}'"
+            )
 
     def input_rows(self, f: h5py.File) -> np.ndarray:
         return f["frame_index"][:, :2].astype(np.intp)
