@@ -4,10 +4,9 @@ import subprocess
 import sys
 
 import pytest
-from hydra import compose, initialize_config_dir
-from hydra.core.hydra_config import HydraConfig
+from config_helpers import compose_train
 from hydra.errors import ConfigCompositionException
-from omegaconf import OmegaConf, open_dict
+from omegaconf import OmegaConf
 
 from evsteer.paths import CONF_DIR
 from evsteer.training.tracking import config_hash, run_name, run_tags
@@ -27,16 +26,6 @@ MARKS = {
     "logger": "_target_",
 }
 GROUPS = (*MARKS, "preset")
-
-
-def compose_train(overrides=()):
-    """The job config as a run sees it: Hydra's own node set aside in HydraConfig, where ${hydra:...} reads it."""
-    with initialize_config_dir(str(CONF_DIR), version_base="1.3"):
-        cfg = compose("train", overrides=list(overrides), return_hydra_config=True)
-    HydraConfig.instance().set_config(cfg)
-    with open_dict(cfg):
-        del cfg["hydra"]
-    return cfg
 
 
 def options(group):

@@ -27,6 +27,13 @@ def positive(value: object, what: str) -> float:
     return float(value)
 
 
+def one_of(value: object, choices: tuple[str, ...], what: str) -> str:
+    """``value``, or a PreparationError naming ``what`` and the choices unless it is one of them."""
+    if value not in choices:
+        raise PreparationError(f"{what} must be one of {', '.join(choices)}, got '{value}'")
+    return str(value)
+
+
 def _probability(value: object, what: str) -> float:
     if value is None or not 0.0 <= float(value) <= 1.0:
         raise PreparationError(f"{what} must be a probability in [0, 1], got {value}")

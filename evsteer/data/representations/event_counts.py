@@ -15,7 +15,7 @@ import numpy as np
 from evsteer.data.events import EVENT_SCALINGS, event_histograms, scale_counts
 from evsteer.data.frames import crop, sum_resize, to_uint16
 from evsteer.data.representations.base import Representation
-from evsteer.data.settings import PreparationError, positive
+from evsteer.data.settings import one_of, positive
 
 if TYPE_CHECKING:
     from evsteer.data.cache import WindowGrid
@@ -87,10 +87,7 @@ class EventCounts(Representation):
     def __post_init__(self) -> None:
         super().__post_init__()
         positive(self.percentile, "preparation.event_percentile")
-        if self.scaling not in EVENT_SCALINGS:
-            raise PreparationError(
-                f"preparation.event_scaling must be one of {', '.join(EVENT_SCALINGS)}, got '{self.scaling}'"
-            )
+        one_of(self.scaling, EVENT_SCALINGS, "preparation.event_scaling")
 
     def write_cache(
         self, rec: Recording, f: h5py.File, grid: WindowGrid, spec: RecordingSpec, timing: MutableMapping[str, float]

@@ -9,7 +9,7 @@ import numpy as np
 
 from evsteer.data.frames import DIFF_SCALINGS, difference_image
 from evsteer.data.representations.grayscale import Grayscale
-from evsteer.data.settings import PreparationError
+from evsteer.data.settings import one_of
 
 
 @dataclass(frozen=True)
@@ -22,10 +22,7 @@ class GrayscaleDiff(Grayscale):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        if self.scaling not in DIFF_SCALINGS:
-            raise PreparationError(
-                f"preparation.diff_scaling must be one of {', '.join(DIFF_SCALINGS)}, got '{self.scaling}'"
-            )
+        one_of(self.scaling, DIFF_SCALINGS, "preparation.diff_scaling")
 
     def input_rows(self, f: h5py.File) -> np.ndarray:
         return f["frame_index"][:, :2].astype(np.intp)
