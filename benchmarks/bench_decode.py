@@ -22,6 +22,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from evsteer.common import SENSOR_HEIGHT, SENSOR_WIDTH
 from evsteer.data.ddd17 import EVENT_DTYPE, Recording, caer, write_recording
 from evsteer.data.ddd17.recording import _fresh_events
 
@@ -35,8 +36,8 @@ def synthetic_events(seconds: float, rate: float, seed: int = 0) -> list[np.ndar
         n = int(rate)
         ev = np.empty(n, EVENT_DTYPE)
         ev["t"] = np.sort(rng.integers(t0 + s * 1_000_000, t0 + (s + 1) * 1_000_000, n))
-        ev["x"] = rng.integers(0, 346, n)
-        ev["y"] = rng.integers(0, 260, n)
+        ev["x"] = rng.integers(0, SENSOR_WIDTH, n)
+        ev["y"] = rng.integers(0, SENSOR_HEIGHT, n)
         ev["p"] = rng.integers(0, 2, n)
         chunks.append(ev)
     return chunks

@@ -2,7 +2,7 @@
 
     evsteer-reproduce table1                          # synthetic data, cpu preset: results/table1.md and figures
     evsteer-reproduce table3 preset=smoke seeds=3     # seeds=N runs seeds 0..N-1; seeds=0,4,7 runs those
-    evsteer-reproduce table2 dataset=ddd17 preset=paper hydra/launcher=submitit_slurm
+    evsteer-reproduce table2 dataset=ddd17 preset=paper preparation=paper hydra/launcher=submitit_slurm
     evsteer-reproduce all
 
 Every override goes to ``evsteer-train table=TABLE ...`` unchanged. Cells that already have a finished run with

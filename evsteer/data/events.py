@@ -6,6 +6,8 @@ from bisect import bisect_left
 
 import numpy as np
 
+from evsteer.common import SENSOR_HEIGHT, SENSOR_WIDTH
+
 COUNT_MAX = np.iinfo(np.uint16).max
 INDEX_CHUNK = 32_768  # events whose index is built at once: the temporaries stay in the L2 cache
 
@@ -31,7 +33,9 @@ def linear_index(events: np.ndarray, height: int, width: int, out: np.ndarray | 
     return index
 
 
-def event_histograms(events: np.ndarray, t_edges: np.ndarray, height: int = 260, width: int = 346) -> np.ndarray:
+def event_histograms(
+    events: np.ndarray, t_edges: np.ndarray, height: int = SENSOR_HEIGHT, width: int = SENSOR_WIDTH
+) -> np.ndarray:
     """Count events per pixel in each window ``t_edges[k] <= t < t_edges[k + 1]``.
 
     ``events``: time-sorted structured array with fields ``t``, ``x``, ``y``, ``p`` (p = 1 ON, 0 OFF) and
