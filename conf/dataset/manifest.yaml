@@ -3,3 +3,4 @@ _target_: evsteer.data.manifest.ManifestDataset
 name: custom
 manifest: ???
 root: ${oc.select:dataset.manifest,.}
+rotate180: false  # read every recording turned by 180 degrees (camera upside down); manifest column rotate180 overrides

@@ -11,6 +11,14 @@ from evsteer.data.ddd17.example import write_example_recording
 from evsteer.data.ddd17.summary import summarize_recording
 
 
+def format_drift(clock: dict) -> str:
+    """The applied drift with its standard error, or the unresolved estimate that was dropped for it."""
+    se = "n/a" if clock["drift_se_ppm"] is None else f"{clock['drift_se_ppm']:.2f}"
+    if clock["drift_resolved"]:
+        return f"drift {clock['drift_ppm']:+.2f} +- {se} ppm"
+    return f"drift 0 (offset only: fitted {clock['drift_fit_ppm']:+.2f} +- {se} ppm is not beyond 3 SE)"
+
+
 def format_summary(s: dict) -> str:
     """Human-readable lines of a recording summary."""
     ev, fr, clk, sk = s["events"], s["frames"], s["clock"], s["skipped"]
@@ -28,10 +36,20 @@ def format_summary(s: dict) -> str:
         f"{num(s['steering_deg'] and s['steering_deg'][1], '{:.1f}')} deg",
         f"speed       {num(s['speed_kmh'] and s['speed_kmh'][0], '{:.1f}')} .. "
         f"{num(s['speed_kmh'] and s['speed_kmh'][1], '{:.1f}')} km/h",
-        f"clock       host = device + {clk['offset_us']:,.0f} us, drift {clk['drift_ppm']:+.2f} ppm, "
+        f"clock       host = device + {clk['offset_us']:,.0f} us, {format_drift(clk)}, "
         f"residual MAD {clk['residual_mad_us']:.0f} us, max {clk['residual_max_us']:.0f} us "
         f"({clk['packets_used']} packets, {clk['packets_rejected']} rejected)",
-        f"wraps       {s['clock_wraps']} clock wrap(s), {s['timestamp_resets']} reset(s)",
+    ]
+    if len(clk["segments"]) > 1:
+        lines += [
+            f"  segment {i}   rows {seg['start_row']:,}..{seg['stop_row']:,}: host = device + "
+            f"{seg['offset_us']:,.0f} us, {format_drift(seg)}, residual max {seg['residual_max_us']:.0f} us "
+            f"({seg['packets_used']} packets)"
+            for i, seg in enumerate(clk["segments"])
+        ]
+    lines += [
+        f"wraps       {s['clock_wraps']} clock wrap(s), {s['timestamp_resets']} reset(s), "
+        f"{len(clk['segments'])} clock segment(s)",
         f"packets     {', '.join(f'{k} {v:,}' for k, v in s['packets'].items())}",
         f"skipped     {sk['damaged_packets']} damaged packet(s), {sk['invalid_events']:,} invalid event(s), "
         f"{sk['out_of_bounds_events']:,} out-of-sensor event(s), {sk['imu_packets']:,} IMU packet(s), "

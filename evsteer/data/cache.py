@@ -12,6 +12,7 @@ import json
 import os
 import time
 from collections import defaultdict
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -56,9 +57,14 @@ def _signal(rec: Recording, name: str, role: str) -> tuple[np.ndarray, np.ndarra
 
 
 def prepare_recording(
-    path: str | os.PathLike, spec: RecordingSpec, representation: Representation, out_path: str | os.PathLike
+    path: str | os.PathLike,
+    spec: RecordingSpec,
+    representation: Representation,
+    out_path: str | os.PathLike,
+    rotate180: bool = False,
 ) -> dict[str, float]:
-    """Write the cache file of one recording, streamed span by span; returns the time spent per stage.
+    """Write the cache file of one recording (read rotated by 180 degrees if ``rotate180``), streamed span by span;
+    returns the time spent per stage.
 
     The file is written under a temporary name and renamed when complete, so an interrupted run leaves no file
     that a later run would take as valid.
@@ -66,7 +72,7 @@ def prepare_recording(
     path, out_path = Path(path), Path(out_path)
     timing: dict[str, float] = defaultdict(float)
     start_time = time.perf_counter()
-    with Recording(path) as rec:
+    with Recording(path, rotate180=rotate180) as rec:
         steering = _signal(rec, spec.steering_signal, "steering")
         speed = _signal(rec, spec.speed_signal, "speed")
         t_origin, t_last = rec.host_span_us
@@ -88,6 +94,7 @@ def prepare_recording(
         with atomic_path(out_path) as tmp, h5py.File(tmp, "w") as f:
             f.attrs["recording"] = str(path)
             f.attrs["spec"] = json.dumps(asdict(spec))
+            f.attrs["rotate180"] = rotate180
             f.attrs["t_origin_us"] = t_origin
             f["t_start_us"] = grid.t_start
             f["t_end_us"] = t_end
@@ -105,17 +112,24 @@ def _prepare_job(args: tuple) -> dict[str, float]:
 
 
 def ensure_caches(
-    files: list[Path], spec: RecordingSpec, representation: Representation, cache_dir: Path, n_jobs: int = 1
+    files: list[Path],
+    spec: RecordingSpec,
+    representation: Representation,
+    cache_dir: Path,
+    n_jobs: int = 1,
+    rotate180: Sequence[bool] | None = None,
 ) -> tuple[list[Path], dict[str, float]]:
-    """Cache file of each recording, preparing the missing ones (``n_jobs`` processes, -1 all cores).
+    """Cache file of each recording, preparing the missing ones (``n_jobs`` processes, -1 all cores);
+    ``rotate180[i]`` reads recording i rotated by 180 degrees (none by default).
 
     Returns the cache paths and the summed stage timings of what was prepared in this call.
     """
     missing = [str(p) for p in files if not p.is_file()]
     if missing:
         raise PreparationError(f"recording(s) listed in the manifest do not exist: {', '.join(missing)}")
-    caches = [Path(cache_dir) / f"{p.stem}-{spec.key(p)}.h5" for p in files]
-    todo = [(p, spec, representation, c) for p, c in zip(files, caches) if not c.is_file()]
+    rotations = [False] * len(files) if rotate180 is None else [bool(r) for r in rotate180]
+    caches = [Path(cache_dir) / f"{p.stem}-{spec.key(p, r)}.h5" for p, r in zip(files, rotations)]
+    todo = [(p, spec, representation, c, r) for p, c, r in zip(files, caches, rotations) if not c.is_file()]
     totals: dict[str, float] = defaultdict(float)
     if todo:
         desc = f"prepare {spec.source} @ {spec.window_us / 1e3:g} ms"

@@ -1,8 +1,10 @@
 """Dataset manifests: which raw recordings a dataset holds and the lighting subset of each.
 
-A manifest is a CSV file (``manifest.csv``) with columns ``file, subset, seed, duration_s, config_hash``; ``file``
-is relative to the manifest's folder (or absolute). Synthetic datasets write one; for real DDD17/DDD20 data the user
-writes it (seed and config_hash left empty), since no public per-recording subset list exists.
+A manifest is a CSV file (``manifest.csv``) with columns ``file, subset, seed, duration_s, config_hash`` and an
+optional ``rotate180`` (0/1/true/false, empty = the dataset's ``rotate180``: recordings made with the camera upside
+down, as many summer-2017 DDD20 ones were); ``file`` is relative to the manifest's folder (or absolute). Synthetic
+datasets write one; for real DDD17/DDD20 data the user writes it (seed and config_hash left empty), since no public
+per-recording subset list exists.
 """
 
 from __future__ import annotations
@@ -10,7 +12,7 @@ from __future__ import annotations
 import csv
 import os
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import ClassVar
 
@@ -19,6 +21,7 @@ from evsteer.common import atomic_path
 SUBSETS = ("day", "day_sun", "evening", "night")
 ALL = "all"
 COLUMNS = ("file", "subset", "seed", "duration_s", "config_hash")
+FLAGS = {"0": False, "1": True, "false": False, "true": True}
 
 
 class ManifestError(ValueError):
@@ -32,6 +35,16 @@ class ManifestEntry:
     seed: int | None = None
     duration_s: float | None = None
     config_hash: str | None = None
+    rotate180: bool | None = None  # None: as the dataset says
+
+
+def _flag(value: str | None, what: str, where: str) -> bool | None:
+    text = (value or "").strip()
+    if not text:
+        return None
+    if text.lower() not in FLAGS:
+        raise ManifestError(f"{where}: {what} '{text}' is not one of {', '.join(FLAGS)}")
+    return FLAGS[text.lower()]
 
 
 def read_manifest(path: str | os.PathLike) -> list[ManifestEntry]:
@@ -54,20 +67,24 @@ def read_manifest(path: str | os.PathLike) -> list[ManifestEntry]:
                 duration = float(row["duration_s"]) if row.get("duration_s") else None
             except ValueError as exc:
                 raise ManifestError(f"{path}:{line}: {exc}") from None
-            entries.append(
-                ManifestEntry(path.parent / row["file"].strip(), subset, seed, duration, row.get("config_hash") or None)
-            )
+            rotate = _flag(row.get("rotate180"), "rotate180", f"{path}:{line}")
+            file = path.parent / row["file"].strip()
+            entries.append(ManifestEntry(file, subset, seed, duration, row.get("config_hash") or None, rotate))
     if not entries:
         raise ManifestError(f"{path}: the manifest lists no recordings")
     return entries
 
 
 def write_manifest(path: str | os.PathLike, entries: Iterable[ManifestEntry]) -> Path:
-    """Write a manifest atomically (temporary name, then rename); files are stored relative to its folder."""
+    """Write a manifest atomically (temporary name, then rename); files are stored relative to its folder.
+
+    The ``rotate180`` column is written only when some entry sets it."""
     path = Path(path)
+    entries = list(entries)
+    rotation = any(e.rotate180 is not None for e in entries)
     with atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
         writer = csv.writer(f)
-        writer.writerow(COLUMNS)
+        writer.writerow(COLUMNS + ("rotate180",) * rotation)
         for e in entries:
             file = Path(e.file)
             rel = os.path.relpath(file, path.parent) if file.is_absolute() else str(file)
@@ -79,6 +96,7 @@ def write_manifest(path: str | os.PathLike, entries: Iterable[ManifestEntry]) ->
                     "" if e.duration_s is None else f"{e.duration_s:g}",
                     e.config_hash or "",
                 ]
+                + ([] if not rotation else ["" if e.rotate180 is None else int(e.rotate180)])
             )
     return path
 
@@ -103,15 +121,28 @@ class ManifestDataset:
     kind: ClassVar[str] = "manifest"
 
     def __init__(
-        self, name: str, manifest: str | os.PathLike, root: str | os.PathLike | None = None, size: str | None = None
+        self,
+        name: str,
+        manifest: str | os.PathLike,
+        root: str | os.PathLike | None = None,
+        size: str | None = None,
+        rotate180: bool = False,
     ) -> None:
         """``size`` is the synthetic dataset's size that a training preset may set (``preset=smoke``); recordings
-        listed in a manifest are as long as they are, so it is accepted and unused here."""
+        listed in a manifest are as long as they are, so it is accepted and unused here. ``rotate180`` is read for
+        the entries whose ``rotate180`` column is empty or absent."""
+        if not isinstance(rotate180, bool):
+            raise ValueError(f"dataset.rotate180 must be true or false, got {rotate180!r}")
         self.name, self.manifest, self.root = name, Path(manifest), None if root is None else Path(root)
+        self.rotate180 = rotate180
 
     def manifest_path(self) -> Path:
         """The manifest file (a subclass may make the dataset first)."""
         return self.manifest
 
     def entries(self) -> list[ManifestEntry]:
-        return read_manifest(self.manifest_path())
+        """The manifest's entries, each with its rotation decided (the dataset's where the manifest leaves it)."""
+        return [
+            e if e.rotate180 is not None else replace(e, rotate180=self.rotate180)
+            for e in read_manifest(self.manifest_path())
+        ]

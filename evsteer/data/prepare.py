@@ -44,7 +44,8 @@ def prepare(dataset: DictConfig, subset: str, modality: DictConfig, preparation:
     chosen = select_subset(source.entries(), subset, source=manifest)
     files = [Path(e.file) for e in chosen]
     cache_dir = Path(prep["cache_dir"])
-    caches, timing = ensure_caches(files, spec, representation, cache_dir, prep["n_jobs"])
+    rotations = [bool(e.rotate180) for e in chosen]
+    caches, timing = ensure_caches(files, spec, representation, cache_dir, prep["n_jobs"], rotations)
     data = assemble(caches, spec, representation, rules)
     data.info.update(
         {
@@ -53,6 +54,7 @@ def prepare(dataset: DictConfig, subset: str, modality: DictConfig, preparation:
             "subset": subset,
             "recordings": [str(f) for f in files],
             "subsets": [e.subset for e in chosen],
+            "rotate180": rotations,
             "cache_dir": str(cache_dir),
             "prepared_now": len(timing) > 0,
             "prepare_timing_s": timing,

@@ -56,8 +56,9 @@ class RecordingSpec:
     compression: str | None
     compression_level: int | None
 
-    def key(self, recording: Path) -> str:
-        """Changes with any setting, the code's cache version, and the recording's name, size and mtime."""
+    def key(self, recording: Path, rotate180: bool = False) -> str:
+        """Changes with any setting, the code's cache version, the recording's name, size and mtime, and whether it
+        is read rotated (left out of the hash when not, so that the keys of unrotated caches stay as they were)."""
         stat = recording.stat()
         material = {
             "version": CACHE_VERSION,
@@ -66,6 +67,8 @@ class RecordingSpec:
             "size": stat.st_size,
             "mtime_ns": stat.st_mtime_ns,
         }
+        if rotate180:
+            material["rotate180"] = True
         return stable_hash(material)
 
     def spans(self, n_windows: int) -> Iterator[tuple[int, int]]:

@@ -3,7 +3,7 @@
 """
 
 from evsteer.data.ddd17.caer import EVENT_DTYPE
-from evsteer.data.ddd17.clock import ClockFit, ClockModel, robust_clock_fit
+from evsteer.data.ddd17.clock import ClockFit, ClockModel, ClockSegment, robust_clock_fit
 from evsteer.data.ddd17.decode import Diagnostics
 from evsteer.data.ddd17.recording import Recording, RecordingError
 from evsteer.data.ddd17.writer import write_recording
@@ -12,6 +12,7 @@ __all__ = [
     "EVENT_DTYPE",
     "ClockFit",
     "ClockModel",
+    "ClockSegment",
     "Diagnostics",
     "Recording",
     "RecordingError",

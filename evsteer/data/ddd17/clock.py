@@ -1,14 +1,26 @@
 """The two mappings between the device clock and the host clock: the recorder's (``ClockModel``) and its fit.
 
 ``ClockModel`` says how a recorder's host clock saw the device clock, so that the writer can reproduce arrival
-times; ``ClockFit`` is what the reader recovers from those arrivals, to put device timestamps on the host timeline.
+times; ``ClockFit`` is what the reader recovers from those arrivals, to put device timestamps on the host timeline,
+one per ``ClockSegment`` of rows between device-clock resets (``find_resets``).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+
+MIN_SLOPE_SPAN_US = 1_000_000  # a slope is fitted only over packets spanning more than this ...
+RESOLVED_SE = 3.0  # ... and kept only where it exceeds this many standard errors
+RESET_JUMP_US = 50_000  # the device clock falling back by more than this between two packets is a reset
+GAP_DRIFT = 1e-3  # host and device may advance apart by this share of a gap (plus RESET_JUMP_US) without a reset
+DENSE_ROWS = 256  # a suspect gap of at most this many rows is read whole, a longer one probed in its middle ...
+PROBE_ROWS = 16  # ... by reading this many rows
+
+# (start, stop) -> rows, last device µs and host arrival µs of the packets sampled there, rows of TIMESTAMP_RESET events
+SampleReader = Callable[[int, int], tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]
 
 
 @dataclass(frozen=True)
@@ -32,7 +44,12 @@ class ClockModel:
 
 @dataclass(frozen=True)
 class ClockFit:
-    """host µs = device µs + offset_us + slope * (device µs - device_ref_us), fitted over sampled packets."""
+    """host µs = device µs + offset_us + slope * (device µs - device_ref_us), fitted over sampled packets.
+
+    Arrival jitter makes the fitted drift an estimate: ``drift_fit_ppm`` with standard error ``drift_se_ppm``
+    (infinite where the packets span too little time to fit one). ``slope`` applies it only if ``drift_resolved``
+    (beyond RESOLVED_SE standard errors); otherwise the fit is offset-only and ``slope`` is 0.
+    """
 
     offset_us: float
     slope: float
@@ -41,6 +58,9 @@ class ClockFit:
     packets_rejected: int
     residual_mad_us: float
     residual_max_us: float
+    drift_fit_ppm: float = 0.0
+    drift_se_ppm: float = float("inf")
+    drift_resolved: bool = False
 
     def to_host(self, device_us: np.ndarray) -> np.ndarray:
         """Host µs of device µs; the shift is computed in place in one float64 array, as this runs on every event."""
@@ -54,20 +74,15 @@ class ClockFit:
 
     @property
     def drift_ppm(self) -> float:
-        """The slope in parts per million, the unit clock drift is quoted in."""
+        """The applied slope in parts per million, the unit clock drift is quoted in."""
         return self.slope * 1e6
 
 
-def robust_clock_fit(device_us: np.ndarray, host_us: np.ndarray, iterations: int = 4) -> ClockFit:
-    """Fit host - device = offset + slope * device, rejecting outliers beyond 5 robust sigmas (min 1 ms)."""
-    device_us = np.asarray(device_us, np.int64)
-    delta = (np.asarray(host_us, np.int64) - device_us).astype(np.float64)
-    ref = int(device_us[0])
-    x = (device_us - ref).astype(np.float64)
+def _fit(x: np.ndarray, delta: np.ndarray, with_slope: bool, iterations: int) -> tuple[float, float, np.ndarray]:
+    """(slope, offset, inliers) of delta = offset + slope * x, rejecting outliers beyond 5 robust sigmas (min 1 ms)."""
     keep = np.ones(len(x), bool)
-    slope, offset = 0.0, float(np.median(delta))
     for _ in range(iterations):
-        if np.ptp(x[keep]) > 1e6 and keep.sum() >= 3:
+        if with_slope and np.ptp(x[keep]) > MIN_SLOPE_SPAN_US and keep.sum() >= 3:
             slope, offset = np.polyfit(x[keep], delta[keep], 1)
         else:
             slope, offset = 0.0, float(np.median(delta[keep]))
@@ -76,13 +91,113 @@ def robust_clock_fit(device_us: np.ndarray, host_us: np.ndarray, iterations: int
         residual = delta - (offset + slope * x)
         mad = float(np.median(np.abs(residual[keep]))) * 1.4826
         keep = np.abs(residual) <= max(5 * mad, 1_000.0)
+    return float(slope), float(offset), keep
+
+
+def _slope_se(x: np.ndarray, residual: np.ndarray, groups: np.ndarray | None) -> float:
+    """Standard error of a least-squares slope: the larger of the i.i.d. one and the one robust to correlation
+    within ``groups`` (consecutive packets share queueing delays), so that neither understates it."""
+    n = len(x)
+    if n < 3 or np.ptp(x) <= MIN_SLOPE_SPAN_US:
+        return float("inf")
+    xc = x - x.mean()
+    sxx = float(xc @ xc)
+    se = np.sqrt(float(residual @ residual) / (n - 2) / sxx)
+    if groups is not None:
+        ids, index = np.unique(groups, return_inverse=True)
+        if len(ids) > 1:
+            score = np.bincount(index, weights=xc * residual, minlength=len(ids))
+            se = max(se, np.sqrt(float(score @ score) * len(ids) / (len(ids) - 1)) / sxx)
+    return float(se)
+
+
+def robust_clock_fit(
+    device_us: np.ndarray, host_us: np.ndarray, groups: np.ndarray | None = None, iterations: int = 4
+) -> ClockFit:
+    """Fit host - device = offset + slope * device robustly, keeping the slope only where it is resolved.
+
+    ``groups`` labels samples whose arrival delays may be correlated (runs of consecutive rows), for the slope's
+    standard error.
+    """
+    device_us = np.asarray(device_us, np.int64)
+    delta = (np.asarray(host_us, np.int64) - device_us).astype(np.float64)
+    ref = int(device_us[0])
+    x = (device_us - ref).astype(np.float64)
+    slope, offset, keep = _fit(x, delta, True, iterations)
     residual = delta - (offset + slope * x)
+    se = _slope_se(x[keep], residual[keep], None if groups is None else np.asarray(groups)[keep])
+    resolved = abs(slope) > RESOLVED_SE * se
+    fitted_ppm = slope * 1e6
+    if not resolved:
+        slope, offset, keep = _fit(x, delta, False, iterations)
+        residual = delta - offset
     return ClockFit(
-        offset_us=float(offset),
-        slope=float(slope),
+        offset_us=offset,
+        slope=slope,
         device_ref_us=ref,
         packets_used=int(keep.sum()),
         packets_rejected=int((~keep).sum()),
         residual_mad_us=float(np.median(np.abs(residual[keep])) * 1.4826),
         residual_max_us=float(np.abs(residual[keep]).max()),
+        drift_fit_ppm=fitted_ppm,
+        drift_se_ppm=se * 1e6,
+        drift_resolved=bool(resolved),
     )
+
+
+@dataclass(frozen=True)
+class ClockSegment:
+    """Rows [start_row, stop_row) of ``dvs/data`` between device-clock resets, and the clock fit of their packets."""
+
+    start_row: int
+    stop_row: int
+    fit: ClockFit
+
+
+@dataclass(frozen=True)
+class ClockSamples:
+    """Packets sampled for the clock fit: row, last device µs, host arrival µs, and the run of rows read with it."""
+
+    row: np.ndarray
+    device: np.ndarray
+    host: np.ndarray
+    run: np.ndarray
+
+
+def find_resets(read: SampleReader, windows: Sequence[tuple[int, int]]) -> tuple[list[int], ClockSamples]:
+    """The first row of every segment after a device-clock reset, and the packets read to find them.
+
+    ``windows`` are sorted, disjoint row ranges to sample. Within rows read contiguously, the device clock falling
+    back by more than RESET_JUMP_US is a reset. Across rows not read between two samples, host and device time
+    advancing apart by more than RESET_JUMP_US (plus GAP_DRIFT of the gap) means a reset may lie there: the gap is
+    probed in its middle until it is read whole or looks clean. A reset starts on the row after its TIMESTAMP_RESET
+    special event where one lies between the packets on both sides, else on the first packet of the new clock.
+    Single-clock recordings (most) cost no reads beyond ``windows``.
+    """
+    reads = {a: (b, *read(a, b)) for a, b in windows}
+    while True:
+        starts = sorted(reads)
+        rows, device, host = (np.concatenate([reads[a][k] for a in starts]) for k in (1, 2, 3))
+        gaps = [(reads[a][0], b) for a, b in zip(starts, starts[1:]) if reads[a][0] < b]
+        suspects = []
+        for g0, g1 in gaps:
+            left, right = np.searchsorted(rows, g0) - 1, np.searchsorted(rows, g1)
+            if left < 0 or right >= len(rows):
+                continue
+            host_gap = float(host[right] - host[left])
+            if host_gap - (device[right] - device[left]) > RESET_JUMP_US + GAP_DRIFT * abs(host_gap):
+                suspects.append((g0, g1))
+        if not suspects:
+            break
+        for g0, g1 in suspects:
+            a, b = (g0, g1) if g1 - g0 <= DENSE_ROWS else ((g0 + g1) // 2, (g0 + g1) // 2 + PROBE_ROWS)
+            reads[a] = (b, *read(a, b))
+    run = np.repeat(np.arange(len(starts)), [len(reads[a][1]) for a in starts])
+    contiguous = [i > 0 and reads[starts[i - 1]][0] == a for i, a in enumerate(starts)]
+    stretch = np.cumsum(np.logical_not(contiguous))[run]
+    resets = np.concatenate([reads[a][4] for a in starts])
+    boundaries = []
+    for i in np.flatnonzero((device[1:] < device[:-1] - RESET_JUMP_US) & (stretch[1:] == stretch[:-1])):
+        special = resets[(resets > rows[i]) & (resets < rows[i + 1])]
+        boundaries.append(int(special.max()) + 1 if len(special) else int(rows[i + 1]))
+    return boundaries, ClockSamples(rows, device, host, run)

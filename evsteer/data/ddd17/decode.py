@@ -75,6 +75,12 @@ class DecodedGroup:
     frame_exposure: np.ndarray  # (n, 2) device µs start/end exposure
 
 
+def _special_kinds(payload: np.ndarray, number: int) -> np.ndarray:
+    """Types (bits 1..7) of the valid events of a special packet's payload."""
+    data = payload[: number * 8].view("<u4")[::2]
+    return (data[(data & 1) == 1] >> 1) & 0x7F
+
+
 def _packet_problem(header: np.void, payload_len: int) -> str:
     """Why a packet with a 28-byte header cannot be decoded."""
     etype, esize = int(header["etype"]), int(header["esize"])
@@ -93,7 +99,8 @@ class PacketDecoder:
     again (overlapping windows, frames then events) never counts its damage twice.
 
     ``row_host`` holds the rows' host arrival µs (0 for an empty row) and its length is the number of data rows;
-    ``error`` turns a problem into the exception to raise (on unreadable rows, and on damage when ``strict``).
+    ``error`` turns a problem into the exception to raise (on unreadable rows, and on damage when ``strict``);
+    ``rotate180`` turns events and frames of a camera mounted upside down the right way up.
     """
 
     def __init__(
@@ -103,8 +110,10 @@ class PacketDecoder:
         diagnostics: Diagnostics,
         strict: bool,
         error: Callable[[str], Exception],
+        rotate180: bool = False,
     ):
         self._data = data
+        self._rotate180 = rotate180
         self._row_host = row_host
         self._diag = diagnostics
         self._strict = strict
@@ -207,11 +216,11 @@ class PacketDecoder:
             exposure = [w | overflow for w in (words[3], words[4])]
             frame_t.append(t_end)
             frame_exposure.append([e - (1 << caer.TS_BITS) if e > t_end and overflow else e for e in exposure])
-            frame_images.append(payloads[i][caer.FRAME_HEADER_SIZE :].view("<u2").reshape(caer.HEIGHT, caer.WIDTH))
+            image = payloads[i][caer.FRAME_HEADER_SIZE :].view("<u2").reshape(caer.HEIGHT, caer.WIDTH)
+            frame_images.append(image[::-1, ::-1] if self._rotate180 else image)
 
         for i in np.flatnonzero(ok & (etype == caer.SPECIAL) & (number > 0) & new):
-            words = payloads[i][: number[i] * 8].view("<u4").reshape(-1, 2)
-            kinds = (words[(words[:, 0] & 1) == 1, 0] >> 1) & 0x7F
+            kinds = _special_kinds(payloads[i], number[i])
             for kind, count in zip(*np.unique(kinds, return_counts=True)):
                 self._diag.special_events[int(kind)] += int(count)
             self._diag.clock_wraps += int(np.count_nonzero(kinds == caer.TIMESTAMP_WRAP))
@@ -261,6 +270,9 @@ class PacketDecoder:
             self._diag.out_of_bounds_events += int((outside & counted).sum())
             keep &= ~outside
             device_t, x, y, p = device_t[keep], x[keep], y[keep], p[keep]
+        if self._rotate180:  # after the sensor-bounds check, so that every rotated event stays on the sensor
+            x = np.subtract(caer.WIDTH - 1, x, dtype=np.uint16)
+            y = np.subtract(caer.HEIGHT - 1, y, dtype=np.uint16)
         if len(device_t) > 1 and (device_t[1:] < device_t[:-1]).any():
             self._diag.unsorted_packets += int(new.any())
             order = np.argsort(device_t, kind="stable")
@@ -273,10 +285,11 @@ class PacketDecoder:
         for a, b, header_cells in ranges:
             yield self.decode_rows(a, b, header_cells, events)
 
-    def clock_samples(self, start: int, stop: int) -> tuple[np.ndarray, np.ndarray]:
-        """(last device µs, host arrival µs) of the sound polarity and frame packets among rows [start, stop)."""
+    def clock_samples(self, start: int, stop: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Rows, last device µs and host arrival µs of the sound polarity and frame packets among rows [start, stop),
+        and the rows holding a TIMESTAMP_RESET special event (where the device clock restarts)."""
         cells = self._read(start, min(stop, len(self._row_host)), slice(1, 3))
-        device, host = [], []
+        rows, device, host, resets = [], [], [], []
         for row, (header, payload) in enumerate(cells, start):
             if header.size != caer.HEADER_SIZE or self._row_host[row] <= 0:
                 continue
@@ -287,7 +300,11 @@ class PacketDecoder:
             elif h["etype"] == caer.FRAME and payload.size == caer.FRAME_SIZE:
                 ts = payload[8:12].view("<u4")[0]
             else:
+                special = h["etype"] == caer.SPECIAL and 0 < h["enumber"] and payload.size >= h["enumber"] * 8
+                if special and np.any(_special_kinds(payload, h["enumber"]) == caer.TIMESTAMP_RESET):
+                    resets.append(row)
                 continue
+            rows.append(row)
             device.append(int(h["eoverflow"]) << caer.TS_BITS | int(ts) & caer.TS_MASK)
             host.append(self._row_host[row])
-        return np.array(device, np.int64), np.array(host, np.int64)
+        return tuple(np.array(v, np.int64) for v in (rows, device, host, resets))

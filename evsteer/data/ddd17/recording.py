@@ -2,7 +2,7 @@
 
 ``Recording`` opens and checks the file, reads rows of ``dvs/data`` in chunk-aligned slices for ``decode`` and maps
 device timestamps onto the host clock by a robust linear fit of packet arrival time against the packet's last
-device timestamp.
+device timestamp, one fit per stretch of rows between device-clock resets.
 """
 
 from __future__ import annotations
@@ -11,6 +11,7 @@ import mmap
 import os
 from collections import Counter
 from collections.abc import Iterator
+from itertools import pairwise
 from pathlib import Path
 from typing import Self
 
@@ -19,12 +20,13 @@ import numpy as np
 
 from evsteer.data.ddd17 import caer
 from evsteer.data.ddd17.caer import CHUNK_ROWS, EVENT_DTYPE
-from evsteer.data.ddd17.clock import ClockFit, robust_clock_fit
-from evsteer.data.ddd17.decode import Diagnostics, PacketDecoder
+from evsteer.data.ddd17.clock import ClockFit, ClockSegment, find_resets, robust_clock_fit
+from evsteer.data.ddd17.decode import DecodedGroup, Diagnostics, PacketDecoder
 
 FIT_SAMPLES = 1024  # rows sampled over the recording for the clock fit ...
 FIT_RUN = 8  # ... in runs of this many consecutive rows
 WINDOW_MARGIN_US = 50_000  # extra arrival time read before a window, on top of the fit's residuals
+FRAME_READ_ON_US = 1_000_000  # frames() looks this far past a window's end for a late frame packet, at most
 
 
 def _fresh_events(n: int) -> np.ndarray:
@@ -46,21 +48,24 @@ class RecordingError(ValueError):
 class Recording:
     """A raw DDD17/DDD20 recording opened for reading; use as a context manager.
 
-    ``strict=True`` raises on the first damaged packet instead of skipping and counting it.
+    ``strict=True`` raises on the first damaged packet instead of skipping and counting it. ``rotate180=True``
+    reads a recording made with the camera upside down (many summer-2017 DDD20 ones) the right way up: events get
+    x -> WIDTH - 1 - x and y -> HEIGHT - 1 - y, frames are turned by 180 degrees.
     """
 
-    def __init__(self, path: str | os.PathLike, strict: bool = False):
+    def __init__(self, path: str | os.PathLike, strict: bool = False, rotate180: bool = False):
         self.path = Path(path)
         self.strict = strict
+        self.rotate180 = rotate180
         self._file = self._open()
         try:
             self._index_rows()
         except Exception:
             self._file.close()
             raise
-        self._clock: ClockFit | None = None
+        self._segments: list[ClockSegment] | None = None
         self._diag = Diagnostics(rows=self._n_rows, tail_rows=self._tail_rows)
-        self._decoder = PacketDecoder(self._dvs_data, self._row_host, self._diag, strict, self._error)
+        self._decoder = PacketDecoder(self._dvs_data, self._row_host, self._diag, strict, self._error, rotate180)
 
     # ---------------------------------------------------------------- opening
     def _error(self, problem: str) -> RecordingError:
@@ -115,23 +120,49 @@ class Recording:
     # ---------------------------------------------------------------- clock
     @property
     def clock(self) -> ClockFit:
-        """The device -> host clock mapping (fitted once, on packets sampled over the whole recording)."""
-        if self._clock is None:
-            samples = self._decoder.clock_samples
-            n_runs = max(1, min(FIT_SAMPLES // FIT_RUN, self._n_rows // FIT_RUN))
-            starts = np.unique(np.linspace(0, max(self._n_rows - FIT_RUN, 0), n_runs).astype(int))
-            device, host = zip(*(samples(int(a), int(a) + FIT_RUN) for a in starts))
-            device, host = np.concatenate(device), np.concatenate(host)
-            if len(device) == 0:
-                device, host = zip(*(samples(a, a + CHUNK_ROWS) for a in range(0, self._n_rows, CHUNK_ROWS)))
-                device, host = np.concatenate(device), np.concatenate(host)
-            if len(device) == 0:
-                for _ in self._decoder.iter_groups(0, self._n_rows):  # counts the damage (raises on it when strict)
-                    pass
-                raise self._error("no polarity events or frames in the whole recording")
+        """The device -> host clock mapping of the longest clock segment (the only one in most recordings)."""
+        return max(self.clock_segments, key=lambda s: s.stop_row - s.start_row).fit
+
+    @property
+    def clock_segments(self) -> list[ClockSegment]:
+        """One clock fit per stretch of rows between device-clock resets, fitted once on packets sampled over it."""
+        if self._segments is None:
+            self._segments = self._fit_clock()
+        return self._segments
+
+    def _fit_clock(self) -> list[ClockSegment]:
+        """Sample runs of rows spread over the file (all rows if they hold no packet), find resets, fit each segment."""
+        n_runs = max(1, min(FIT_SAMPLES // FIT_RUN, self._n_rows // FIT_RUN))
+        starts = np.unique(np.linspace(0, max(self._n_rows - FIT_RUN, 0), n_runs).astype(int)).tolist()
+        runs = [(a, min(a + FIT_RUN, b)) for a, b in zip(starts, starts[1:] + [self._n_rows])]
+        resets, samples = find_resets(self._decoder.clock_samples, runs)
+        if len(samples.row) == 0:
+            chunks = [(a, min(a + CHUNK_ROWS, self._n_rows)) for a in range(0, self._n_rows, CHUNK_ROWS)]
+            resets, samples = find_resets(self._decoder.clock_samples, chunks)
+        if len(samples.row) == 0:
+            for _ in self._decoder.iter_groups(0, self._n_rows):  # counts the damage (raises on it when strict)
+                pass
+            raise self._error("no polarity events or frames in the whole recording")
+        segments = []
+        for a, b in pairwise([0, *resets, self._n_rows]):
+            inside = (samples.row >= a) & (samples.row < b)
+            device, host, run = samples.device[inside], samples.host[inside], samples.run[inside]
             order = np.argsort(device, kind="stable")
-            self._clock = robust_clock_fit(device[order], host[order])
-        return self._clock
+            segments.append(ClockSegment(a, b, robust_clock_fit(device[order], host[order], run[order])))
+        return segments
+
+    def _pieces(self, first: int, last: int) -> Iterator[tuple[int, int, ClockFit]]:
+        """Rows [first, last) cut where a clock segment ends, each piece with its segment's fit."""
+        for segment in self.clock_segments:
+            a, b = max(first, segment.start_row), min(last, segment.stop_row)
+            if a < b:
+                yield a, b, segment.fit
+
+    def _groups(self, first: int, last: int, events: bool = True) -> Iterator[tuple[DecodedGroup, ClockFit]]:
+        """Decoded groups of rows [first, last), none across a clock reset, each with its clock fit."""
+        for a, b, fit in self._pieces(first, last):
+            for group in self._decoder.iter_groups(a, b, events):
+                yield group, fit
 
     # ---------------------------------------------------------------- public reads
     @property
@@ -161,42 +192,43 @@ class Recording:
         """Chunk-aligned rows whose packets can hold data of host times [t0, t1)."""
         if t0 is None and t1 is None:
             return 0, self._n_rows
-        margin = WINDOW_MARGIN_US + 3 * self.clock.residual_max_us
+        margin = WINDOW_MARGIN_US + 3 * max(s.fit.residual_max_us for s in self.clock_segments)
         first = 0 if t0 is None else int(np.searchsorted(self._search_host, t0 - margin, "left"))
         last = self._n_rows if t1 is None else int(np.searchsorted(self._search_host, t1 + margin, "right"))
         return first // CHUNK_ROWS * CHUNK_ROWS, min(-(-last // CHUNK_ROWS) * CHUNK_ROWS, self._n_rows)
 
     def events(self, t0_us: int | None = None, t1_us: int | None = None) -> np.ndarray:
         """Valid polarity events with t0 <= t < t1 (host µs), time-sorted: fields t int64, x, y uint16, p uint8."""
-        clock = self.clock
         windowed = t0_us is not None or t1_us is not None
         lo = -np.inf if t0_us is None else t0_us
         hi = np.inf if t1_us is None else t1_us
         first, last = self._row_range(t0_us, t1_us)
-        segments, capacity = [], 0
-        tail_first = None  # device time of the first event of the last polarity packet read
+        blocks, capacity = [], 0
+        tail_first = None  # host time of the first event of the last polarity packet read
         while first < last:
-            ranges, bound = self._decoder.group_ranges(first, last)
+            pieces = [(fit, *self._decoder.group_ranges(a, b)) for a, b, fit in self._pieces(first, last)]
+            bound = sum(piece[2] for piece in pieces)
             out = _fresh_events(bound)
             capacity += bound
             n = 0
-            for a, b, header_cells in ranges:
-                group = self._decoder.decode_rows(a, b, header_cells)
-                t, x, y, p = clock.to_host(group.device_t), group.x, group.y, group.p
-                if windowed and len(t) and not (t[0] >= lo and t[-1] < hi):  # sorted: only edge groups need a mask
-                    keep = (t >= lo) & (t < hi)
-                    t, x, y, p = t[keep], x[keep], y[keep], p[keep]
-                part = out[n : n + len(t)]
-                part["t"], part["x"], part["y"], part["p"] = t, x, y, p
-                n += len(t)
-                if group.first_event_device is not None:
-                    tail_first = group.first_event_device
-            segments.append(out[:n])
+            for fit, ranges, _ in pieces:
+                for a, b, header_cells in ranges:
+                    group = self._decoder.decode_rows(a, b, header_cells)
+                    t, x, y, p = fit.to_host(group.device_t), group.x, group.y, group.p
+                    if windowed and len(t) and not (t[0] >= lo and t[-1] < hi):  # sorted: only edge groups get a mask
+                        keep = (t >= lo) & (t < hi)
+                        t, x, y, p = t[keep], x[keep], y[keep], p[keep]
+                    part = out[n : n + len(t)]
+                    part["t"], part["x"], part["y"], part["p"] = t, x, y, p
+                    n += len(t)
+                    if group.first_event_device is not None:
+                        tail_first = int(fit.to_host(group.first_event_device))
+            blocks.append(out[:n])
             # a long last packet may start before t1 while arriving after the margin: read on until one does not
-            if t1_us is None or tail_first is not None and clock.to_host(tail_first) >= t1_us:
+            if t1_us is None or tail_first is not None and tail_first >= t1_us:
                 break
             first, last = last, min(last + CHUNK_ROWS, self._n_rows)
-        out = segments[0] if len(segments) == 1 else np.concatenate(segments or [np.zeros(0, EVENT_DTYPE)])
+        out = blocks[0] if len(blocks) == 1 else np.concatenate(blocks or [np.zeros(0, EVENT_DTYPE)])
         if not windowed and len(out) == 0:
             raise self._error("no polarity events in the whole recording")
         if len(out) > 1 and (out["t"][1:] < out["t"][:-1]).any():
@@ -206,7 +238,10 @@ class Recording:
         return out
 
     def frames(self, t0_us: int | None = None, t1_us: int | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """APS frames with end-of-frame host time in [t0, t1): (int64 µs (N,), uint16 (N, HEIGHT, WIDTH))."""
+        """APS frames with end-of-frame host time in [t0, t1): (int64 µs (N,), uint16 (N, HEIGHT, WIDTH)).
+
+        A frame packet that arrived long after its end of frame (a stalled transfer) is found all the same: the read
+        goes on past the window's margin until a frame at or after t1."""
         times, images, _ = self._frames(t0_us, t1_us)
         return times, images
 
@@ -215,20 +250,30 @@ class Recording:
         return self._frames(t0_us, t1_us)[2]
 
     def _frames(self, t0_us: int | None, t1_us: int | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        clock = self.clock
         times, images, exposures = [], [], []
-        for group in self._decoder.iter_groups(*self._row_range(t0_us, t1_us), events=False):
-            if not len(group.frame_device_t):
-                continue
-            t = clock.to_host(group.frame_device_t)
-            keep = np.ones(len(t), bool)
-            if t0_us is not None:
-                keep &= t >= t0_us
-            if t1_us is not None:
-                keep &= t < t1_us
-            times.append(t[keep])
-            exposures.append(clock.to_host(group.frame_exposure[keep]))
-            images += [img for img, k in zip(group.frame_images, keep) if k]
+        first, last = self._row_range(t0_us, t1_us)
+        newest = None  # host time of the latest frame read
+        while first < last:
+            for group, fit in self._groups(first, last, events=False):
+                if not len(group.frame_device_t):
+                    continue
+                t = fit.to_host(group.frame_device_t)
+                newest = int(t.max()) if newest is None else max(newest, int(t.max()))
+                keep = np.ones(len(t), bool)
+                if t0_us is not None:
+                    keep &= t >= t0_us
+                if t1_us is not None:
+                    keep &= t < t1_us
+                times.append(t[keep])
+                exposures.append(fit.to_host(group.frame_exposure[keep]))
+                images += [img for img, k in zip(group.frame_images, keep) if k]
+            # a frame packet may arrive after the margin: read on until a frame at or after t1 (frames come in time
+            # order) or, in a recording with few frames, until arrivals FRAME_READ_ON_US past t1
+            if t1_us is None or newest is not None and newest >= t1_us:
+                break
+            if self._search_host[last - 1] >= t1_us + FRAME_READ_ON_US:
+                break
+            first, last = last, min(last + CHUNK_ROWS, self._n_rows)
         ft = np.concatenate(times) if times else np.zeros(0, np.int64)
         img = np.stack(images) if images else np.zeros((0, caer.HEIGHT, caer.WIDTH), np.uint16)
         exp = np.concatenate(exposures) if exposures else np.zeros((0, 2), np.int64)
@@ -240,10 +285,9 @@ class Recording:
 
         Afterwards ``diagnostics`` covers the whole file; memory stays bounded by one group.
         """
-        clock = self.clock
         for first in range(0, self._n_rows, 16 * CHUNK_ROWS):
-            for group in self._decoder.iter_groups(first, min(first + 16 * CHUNK_ROWS, self._n_rows)):
-                yield clock.to_host(group.device_t), group.x, group.y, group.p, clock.to_host(group.frame_device_t)
+            for group, fit in self._groups(first, min(first + 16 * CHUNK_ROWS, self._n_rows)):
+                yield fit.to_host(group.device_t), group.x, group.y, group.p, fit.to_host(group.frame_device_t)
 
     @property
     def diagnostics(self) -> Diagnostics:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from evsteer.data.ddd17.clock import ClockFit
 from evsteer.data.ddd17.recording import Recording
 
 RATE_BIN_US = 1_000_000
@@ -38,7 +39,6 @@ def summarize_recording(rec: Recording) -> dict:
             "max": float(np.nanmax(sv)) if len(sv) else None,
             "rate_hz": (len(st) - 1) / span if span > 0 else None,
         }
-    clock = rec.clock
     diag = rec.diagnostics
     packets = diag.as_dict()["packets"]
     return {
@@ -61,12 +61,10 @@ def summarize_recording(rec: Recording) -> dict:
         "steering_deg": _range(signals.get("steering_wheel_angle")),
         "speed_kmh": _range(signals.get("vehicle_speed")),
         "clock": {
-            "offset_us": clock.offset_us,
-            "drift_ppm": clock.drift_ppm,
-            "residual_mad_us": clock.residual_mad_us,
-            "residual_max_us": clock.residual_max_us,
-            "packets_used": clock.packets_used,
-            "packets_rejected": clock.packets_rejected,
+            **_clock(rec.clock),
+            "segments": [
+                {"start_row": s.start_row, "stop_row": s.stop_row, **_clock(s.fit)} for s in rec.clock_segments
+            ],
         },
         "clock_wraps": diag.clock_wraps,
         "timestamp_resets": diag.timestamp_resets,
@@ -82,6 +80,21 @@ def summarize_recording(rec: Recording) -> dict:
             "unsorted_packets": diag.unsorted_packets,
         },
         "rows": {"data": diag.rows, "zero_tail": diag.tail_rows},
+    }
+
+
+def _clock(fit: ClockFit) -> dict:
+    """The fit's numbers; ``drift_se_ppm`` is None (not infinity, which JSON lacks) where no drift could be fitted."""
+    return {
+        "offset_us": fit.offset_us,
+        "drift_ppm": fit.drift_ppm,
+        "drift_fit_ppm": fit.drift_fit_ppm,
+        "drift_se_ppm": fit.drift_se_ppm if np.isfinite(fit.drift_se_ppm) else None,
+        "drift_resolved": fit.drift_resolved,
+        "residual_mad_us": fit.residual_mad_us,
+        "residual_max_us": fit.residual_max_us,
+        "packets_used": fit.packets_used,
+        "packets_rejected": fit.packets_rejected,
     }
 
 
