@@ -30,6 +30,7 @@ from evsteer.common import SENSOR_WIDTH as W
 from evsteer.common import atomic_path
 from evsteer.data.cache import prepare_recording
 from evsteer.data.ddd17 import EVENT_DTYPE, ClockModel, write_recording
+from evsteer.data.ddd17.caer import CHUNK_ROWS
 from evsteer.data.events import event_histograms
 from evsteer.data.protocol import assemble
 from evsteer.data.settings import protocol, recording_spec
@@ -117,7 +118,9 @@ def bench_recording(path: Path, seconds: float, rate: float) -> None:
         frame_t = np.arange(t0 + 50_000, t0 + int(seconds * 1e6), 50_000, dtype=np.int64)
         frames = rng.integers(0, 65535, (1, H, W)).astype(np.uint16).repeat(len(frame_t), axis=0)
         clock = ClockModel()
-        host = clock.to_host(np.arange(t0, t0 + int(seconds * 1e6) + 1, 100_000, dtype=np.int64))
+        # 10 Hz signals logged on past the end to whole 128-sample blocks: the writer keeps whole blocks only
+        n_signal = -(-(int(seconds * 10) + 1) // CHUNK_ROWS) * CHUNK_ROWS
+        host = clock.to_host(t0 + 100_000 * np.arange(n_signal, dtype=np.int64))
         signals = {
             "steering_wheel_angle": (host, np.sin(np.arange(len(host)) / 50) * 30),
             "vehicle_speed": (host, np.full(len(host), 50.0)),

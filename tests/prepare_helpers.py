@@ -1,4 +1,5 @@
-"""Small raw recordings with known labels and frames, and configs composed from conf/, for the preparation tests."""
+"""Small raw recordings with known labels and frames, and configs composed from conf/, for the preparation tests;
+what the writer keeps of a recording (whole 128-row blocks only, as the recorder), for every test that writes one."""
 
 from __future__ import annotations
 
@@ -6,10 +7,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import ClassVar
 
+import h5py
 import numpy as np
 from hydra import compose, initialize_config_dir
 
 from evsteer.data.ddd17 import EVENT_DTYPE, ClockModel, write_recording
+from evsteer.data.ddd17.caer import CHUNK_ROWS, HEADER_DTYPE, HEADER_SIZE
 from evsteer.data.manifest import ManifestEntry, write_manifest
 from evsteer.data.prepare import prepare
 from evsteer.data.representations import EventCounts
@@ -20,6 +23,29 @@ DEVICE_START_US = 1_000_000
 STEERING_DEG_PER_S = 10.0  # steering = (host µs - HOST_ZERO) * 1e-5 deg: linear, so interpolation is exact
 HOST_ZERO = int(CLOCK.to_host(DEVICE_START_US))
 FRAME_PERIOD_US = 50_000
+
+
+def run_out(host_us: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A signal logged on past its last sample (at its last interval, holding its last value) to a whole number of
+    128-sample blocks, so that the writer, which keeps whole blocks only, keeps every sample given."""
+    host_us, values = np.asarray(host_us, np.int64), np.asarray(values, np.float64)
+    extra = -len(host_us) % CHUNK_ROWS
+    more = host_us[-1] + (host_us[-1] - host_us[-2]) * np.arange(1, extra + 1)
+    return np.r_[host_us, more], np.r_[values, np.full(extra, values[-1])]
+
+
+def written_counts(path: Path) -> dict[int, int]:
+    """Events per packet type (``caer.POLARITY``, ...; valid or not) in the rows the file holds, from their headers.
+
+    The writer keeps the packets in time order up to its last whole 128-row block, so the events of one type that a
+    file holds are the first ones given: ``events[: written_counts(path)[caer.POLARITY]]``.
+    """
+    with h5py.File(path) as f:
+        headers = [h[:HEADER_SIZE] for h in f["dvs/data"][:, 1] if h.size]
+    if not headers:
+        return {}
+    h = np.concatenate(headers).view(HEADER_DTYPE)
+    return {int(etype): int(h["enumber"][h["etype"] == etype].sum()) for etype in np.unique(h["etype"])}
 
 
 def steering_at(host_us: np.ndarray) -> np.ndarray:
@@ -35,7 +61,8 @@ def write_drive(
     slow_from_s: float | None = None,
 ) -> Path:
     """Random events, one frame every 50 ms whose pixels all equal 300 * (index + 1), linear steering, and a speed
-    of 50 km/h (10 km/h after ``slow_from_s``)."""
+    of 50 km/h (10 km/h after ``slow_from_s``), logged from 0.5 s before the events to 0.5 s after them and then
+    run out to whole blocks."""
     rng = np.random.default_rng(seed)
     n = int(seconds * rate_hz)
     t0, t1 = DEVICE_START_US, DEVICE_START_US + int(seconds * 1e6)
@@ -58,7 +85,7 @@ def write_drive(
         frame_times=frame_t,
         clock=CLOCK,
         seed=seed,
-        signals={name: (host, values[name]) for name in signals},
+        signals={name: run_out(host, values[name]) for name in signals},
     )
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import h5py
 import numpy as np
 import pytest
+from prepare_helpers import run_out, written_counts
 
 from evsteer.data.ddd17 import ClockModel, Recording, RecordingError, caer, robust_clock_fit, write_recording
 from evsteer.data.ddd17.caer import ALLOC_ROWS, CHUNK_ROWS, EVENT_DTYPE, HEIGHT, WIDTH
@@ -20,7 +21,8 @@ def expected_host(clock: ClockModel, device_t: np.ndarray) -> np.ndarray:
 
 @pytest.fixture
 def wrapped(tmp_path, make_events):
-    """3 s of events, frames and signals across a device-clock wrap, with IMU packets."""
+    """3 s of events, frames and signals across a device-clock wrap, with IMU packets; the signals are logged for
+    the 3 s and then run out to one whole 128-sample block."""
     t0 = WRAP - 1_500_000
     ev = make_events(300_000, t0, 3.0)
     frame_end = np.arange(t0 + 40_000, t0 + 3_000_000, 40_000)
@@ -28,8 +30,8 @@ def wrapped(tmp_path, make_events):
     images = np.random.default_rng(1).integers(0, 65_535, (len(frame_end), HEIGHT, WIDTH)).astype(np.uint16)
     sig_t = CLOCK.to_host(np.arange(t0, t0 + 3_000_000, 100_000))
     signals = {
-        "steering_wheel_angle": (sig_t, np.linspace(-90, 90, len(sig_t))),
-        "vehicle_speed": (sig_t, np.linspace(0, 60, len(sig_t))),
+        "steering_wheel_angle": run_out(sig_t, np.linspace(-90, 90, len(sig_t))),
+        "vehicle_speed": run_out(sig_t, np.linspace(0, 60, len(sig_t))),
     }
     path = write_recording(
         tmp_path / "rec.hdf5", ev, frames=images, frame_times=times, signals=signals, clock=CLOCK, packet_events=2048
@@ -39,6 +41,9 @@ def wrapped(tmp_path, make_events):
 
 def test_round_trip_across_a_clock_wrap(wrapped):
     path, ev, times, images, signals = wrapped
+    written = written_counts(path)
+    ev, times, images = ev[: written[caer.POLARITY]], times[: written[caer.FRAME]], images[: written[caer.FRAME]]
+    assert ev["t"][0] < WRAP <= ev["t"][-1] and WRAP <= times[-1, 1]  # the wrap is inside what was written
     with Recording(path) as rec:
         got = rec.events()
         assert len(got) == len(ev)
@@ -57,7 +62,8 @@ def test_round_trip_across_a_clock_wrap(wrapped):
             st, sv = rec.signal(name)
             np.testing.assert_array_equal(st, t)
             np.testing.assert_array_equal(sv, v)
-        assert rec.signal_names == ["steering_wheel_angle", "vehicle_speed"]
+        assert rec.signal_names == sorted(caer.SIGNAL_GROUPS)  # the recorder's groups, given or not
+        assert len(rec.signal("engine_speed")[0]) == 0
         d = rec.diagnostics
         assert d.clock_wraps == 1
         assert d.packets[caer.IMU6] > 0 and d.packets[caer.FRAME] == len(images)
@@ -74,9 +80,9 @@ def test_zero_tail_is_allocated_and_never_read_as_data(wrapped):
         row = f["dvs/data"][0]
         assert bytes(row[0]).decode("ascii") == str(f["dvs/timestamp"][0])  # row[0] is ASCII digits
     with Recording(path) as rec:
-        assert len(rec.signal("vehicle_speed")[0]) == 30
+        assert len(rec.signal("vehicle_speed")[0]) == CHUNK_ROWS
         assert rec.diagnostics.tail_rows > 0
-        assert len(rec.events()) == len(ev)
+        assert len(rec.events()) == written_counts(path)[caer.POLARITY]
 
 
 def test_window_reads_match_the_full_read_at_packet_boundaries(wrapped):
@@ -88,7 +94,7 @@ def test_window_reads_match_the_full_read_at_packet_boundaries(wrapped):
         edges = [int(t[i]) for i in range(0, len(t), 2048)][:20]
         windows = [(a, b) for a, b in zip(edges, edges[1:])]
         windows += [(int(t[0]) - 10, int(t[0]) + 1), (int(t[-1]), int(t[-1]) + 1), (int(t[-1]) + 1, int(t[-1]) + 5)]
-        windows += [(int(t[100]), int(t[100])), (int(t[5000]), int(t[299_000]))]
+        windows += [(int(t[100]), int(t[100])), (int(t[5000]), int(t[-1000]))]
         for a, b in windows:
             got = rec.events(a, b)
             np.testing.assert_array_equal(got, full[(t >= a) & (t < b)])
@@ -108,7 +114,7 @@ def test_window_read_decodes_only_the_rows_it_needs(tmp_path, make_events):
 
 
 def test_invalid_and_out_of_sensor_events_are_skipped_and_counted(tmp_path, make_events):
-    ev = make_events(10_000, 0, 1.0)
+    ev = make_events(25_000, 0, 2.5)
     with_valid = np.empty(len(ev), EVENT_DTYPE.descr + [("valid", "u1")])
     for name in EVENT_DTYPE.names:
         with_valid[name] = ev[name]
@@ -116,11 +122,12 @@ def test_invalid_and_out_of_sensor_events_are_skipped_and_counted(tmp_path, make
     with_valid["valid"][::10] = 0
     with_valid["x"][5::50] = 400  # outside 0..345 (every 50th from 5: none of them invalid)
     path = write_recording(tmp_path / "rec.hdf5", with_valid)
+    with_valid = with_valid[: written_counts(path)[caer.POLARITY]]
     with Recording(path) as rec:
         got = rec.events()
         keep = (with_valid["valid"] == 1) & (with_valid["x"] < WIDTH)
         np.testing.assert_array_equal(got["x"], with_valid["x"][keep])
-        assert rec.diagnostics.invalid_events == 1_000
+        assert rec.diagnostics.invalid_events == np.count_nonzero(with_valid["valid"] == 0) > 0
         outside = (with_valid["valid"] == 1) & (with_valid["x"] >= WIDTH)
         assert rec.diagnostics.out_of_bounds_events == int(outside.sum())
 
@@ -147,8 +154,9 @@ def _polarity_rows(path) -> list[int]:
 
 
 def test_a_damaged_packet_in_the_middle_is_skipped_and_the_rest_is_read(tmp_path, make_events):
-    ev = make_events(50_000, 0, 2.0)
+    ev = make_events(100_000, 0, 4.0)
     path = write_recording(tmp_path / "rec.hdf5", ev, packet_events=1000, imu_rate_hz=None)
+    n_written = written_counts(path)[caer.POLARITY]
     rows = _polarity_rows(path)
     bad = rows[len(rows) // 2]
     with h5py.File(path) as f:
@@ -157,7 +165,7 @@ def test_a_damaged_packet_in_the_middle_is_skipped_and_the_rest_is_read(tmp_path
     _overwrite_row(path, bad, payload=truncated)
     with Recording(path) as rec:
         got = rec.events()
-        assert len(got) == len(ev) - lost
+        assert len(got) == n_written - lost
         d = rec.diagnostics
         assert d.damaged_packets == 1
         assert f"row {bad}" in d.damage_examples[0] and "payload" in d.damage_examples[0]
@@ -166,7 +174,7 @@ def test_a_damaged_packet_in_the_middle_is_skipped_and_the_rest_is_read(tmp_path
 
 
 def test_header_of_the_wrong_size(tmp_path, make_events):
-    path = write_recording(tmp_path / "rec.hdf5", make_events(5_000, 0, 0.5), imu_rate_hz=None)
+    path = write_recording(tmp_path / "rec.hdf5", make_events(30_000, 0, 3.0), imu_rate_hz=None)
     for row in _polarity_rows(path):
         _overwrite_row(path, row, header=np.zeros(27, np.uint8))
     rec = Recording(path)
@@ -205,18 +213,20 @@ def test_truncated_file(tmp_path):
 
 
 def test_unknown_signal_lists_the_signals_present(wrapped):
-    with Recording(wrapped[0]) as rec, pytest.raises(RecordingError, match="steering_wheel_angle, vehicle_speed"):
+    with Recording(wrapped[0]) as rec, pytest.raises(RecordingError, match=", ".join(sorted(caer.SIGNAL_GROUPS))):
         rec.signal("wheel_speed")
 
 
 def test_recording_without_polarity_events(tmp_path):
-    frames = np.zeros((3, HEIGHT, WIDTH), np.uint16)
+    """Frames and IMU packets only (~300 rows over 3 s): all frames but the last are in the blocks written."""
+    frames = np.zeros((4, HEIGHT, WIDTH), np.uint16)
     path = write_recording(
         tmp_path / "frames_only.hdf5",
         np.zeros(0, EVENT_DTYPE),
         frames=frames,
-        frame_times=np.array([10_000, 60_000, 110_000]),
+        frame_times=np.array([10_000, 60_000, 110_000, 3_000_000]),
     )
+    assert written_counts(path)[caer.FRAME] == 3
     with Recording(path) as rec:
         assert len(rec.frames()[0]) == 3
         with pytest.raises(RecordingError, match="no polarity events"):
@@ -224,7 +234,7 @@ def test_recording_without_polarity_events(tmp_path):
 
 
 def test_frames_then_events_count_each_row_once(tmp_path, make_events):
-    ev = make_events(20_000, 0, 1.0)
+    ev = make_events(40_000, 0, 2.0)
     valid = np.empty(len(ev), EVENT_DTYPE.descr + [("valid", "u1")])
     for name in EVENT_DTYPE.names:
         valid[name] = ev[name]
@@ -236,6 +246,7 @@ def test_frames_then_events_count_each_row_once(tmp_path, make_events):
         frame_times=np.arange(1, 6) * 150_000,
         packet_events=1000,
     )
+    valid = valid[: written_counts(path)[caer.POLARITY]]
     with Recording(path) as rec:
         rec.frames()
         rec.frames()
@@ -243,19 +254,21 @@ def test_frames_then_events_count_each_row_once(tmp_path, make_events):
         rec.events()
         rec.events()
         d = rec.diagnostics
-        assert d.invalid_events == 5_000 and d.packets[caer.FRAME] == 5 and d.rows_decoded == d.rows
+        invalid = np.count_nonzero(valid["valid"] == 0)
+        assert d.invalid_events == invalid > 0 and d.packets[caer.FRAME] == 5 and d.rows_decoded == d.rows
 
 
 def test_empty_rows_in_the_middle_are_counted(tmp_path, make_events):
-    ev = make_events(20_000, 0, 1.0)
+    ev = make_events(60_000, 0, 3.0)
     path = write_recording(tmp_path / "rec.hdf5", ev, packet_events=1000, imu_rate_hz=None)
+    n_written = written_counts(path)[caer.POLARITY]
     with h5py.File(path, "r+") as f:
         cells = f["dvs/data"][3]
         lost = cells[1][:28].view(caer.HEADER_DTYPE)["enumber"][0] if cells[1][:2].view("<i2")[0] == 1 else 0
         f["dvs/data"][3] = np.array([np.zeros(0, np.uint8)] * 3, dtype=object)
         f["dvs/timestamp"][3] = 0
     with Recording(path) as rec:
-        assert len(rec.events()) == len(ev) - lost
+        assert len(rec.events()) == n_written - lost
         assert rec.diagnostics.empty_rows == 1
 
 

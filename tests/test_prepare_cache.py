@@ -101,10 +101,14 @@ def test_events_are_read_in_bounded_spans(dataset, monkeypatch):
 
 
 def test_missing_signals_are_named(tmp_path):
-    for missing, kept in (("steering", ("vehicle_speed",)), ("speed", ("steering_wheel_angle",))):
+    """The recorder creates every signal group: a signal the car did not send is an empty group."""
+    for missing, name, kept in (
+        ("steering", "steering_wheel_angle", ("vehicle_speed",)),
+        ("speed", "vehicle_speed", ("steering_wheel_angle",)),
+    ):
         path = write_drive(tmp_path / f"no_{missing}.hdf5", seconds=1.0, signals=kept)
         manifest = write_manifest(tmp_path / f"{missing}.csv", [ManifestEntry(path, "day")])
-        with pytest.raises(RecordingError, match=f"no_{missing}.hdf5: no {missing} signal"):
+        with pytest.raises(RecordingError, match=f"no_{missing}.hdf5: the {missing} signal '{name}' holds no samples"):
             prepare_config(compose_cfg(manifest, tmp_path / "cache"))
 
 
@@ -115,7 +119,7 @@ def test_missing_recording_is_named(tmp_path):
 
 
 def test_recording_shorter_than_one_window(tmp_path):
-    path = write_drive(tmp_path / "short.hdf5", seconds=0.4)
+    path = write_drive(tmp_path / "short.hdf5", seconds=0.9)  # ~200 packets: one 128-row block, ~0.6 s, is written
     manifest = write_manifest(tmp_path / "m.csv", [ManifestEntry(path, "day")])
     with pytest.raises(RecordingError, match="short.hdf5: the recording spans .* shorter than one 1000 ms window"):
         prepare_config(compose_cfg(manifest, tmp_path / "cache", "modality.window_ms=1000"))

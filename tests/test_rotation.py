@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from prepare_helpers import compose_cfg, prepare_config
+from prepare_helpers import compose_cfg, prepare_config, run_out
 
 from evsteer.data.ddd17 import ClockModel, Recording, write_recording
 from evsteer.data.ddd17.caer import HEIGHT, WIDTH
@@ -68,7 +68,7 @@ def test_the_rotation_column_is_written_only_when_set(tmp_path):
 # ---------------------------------------------------------------- preparation
 def write_drive(path, seconds: float = 9.0) -> None:
     """Random events and frames (nothing symmetric to hide a missed rotation), steering and speed at 100 Hz
-    logged on 2 s past the events, so that whole 128-row blocks cover them."""
+    logged from 0.5 s before the events to 0.5 s after them and then run out to whole blocks."""
     rng = np.random.default_rng(0)
     t0, t1 = 1_000_000, 1_000_000 + int(seconds * 1e6)
     ev = np.empty(int(seconds * 10_000), [("t", "<i8"), ("x", "<u2"), ("y", "<u2"), ("p", "u1")])
@@ -79,10 +79,10 @@ def write_drive(path, seconds: float = 9.0) -> None:
         rng.integers(0, 2, len(ev)),
     )
     frame_t = np.arange(t0 + 50_000, t1, 50_000)
-    host = CLOCK.to_host(np.arange(t0 - 500_000, t1 + 2_000_000, 10_000))
+    host = CLOCK.to_host(np.arange(t0 - 500_000, t1 + 500_000, 10_000))
     signals = {
-        "steering_wheel_angle": (host, 30 * np.sin((host - host[0]) / 1e6)),
-        "vehicle_speed": (host, np.full(len(host), 50.0)),
+        "steering_wheel_angle": run_out(host, 30 * np.sin((host - host[0]) / 1e6)),
+        "vehicle_speed": run_out(host, np.full(len(host), 50.0)),
     }
     write_recording(path, ev, frames=random_frames(frame_t, 1), frame_times=frame_t, clock=CLOCK, signals=signals)
 

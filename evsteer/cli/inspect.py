@@ -57,11 +57,15 @@ def format_summary(s: dict) -> str:
         f"rows        {s['rows']['data']:,} data rows, {s['rows']['zero_tail']:,} zero-tail rows",
         "signals",
     ]
+    empty = [name for name, sig in s["signals"].items() if sig["samples"] == 0]
     for name, sig in s["signals"].items():
-        lines.append(
-            f"  {name:<32} {sig['samples']:>7,} samples  {num(sig['min'], '{:.3f}')} .. {num(sig['max'], '{:.3f}')}"
-            f"  {num(sig['rate_hz'], '{:.1f}')} Hz"
-        )
+        if sig["samples"]:
+            lines.append(
+                f"  {name:<32} {sig['samples']:>7,} samples  {num(sig['min'], '{:.3f}')} .. "
+                f"{num(sig['max'], '{:.3f}')}  {num(sig['rate_hz'], '{:.1f}')} Hz"
+            )
+    if empty:  # the recorder creates every signal group, also those the car never sent
+        lines.append(f"  {len(empty)} empty signal group(s): {', '.join(empty)}")
     lines += [f"  damage: {d}" for d in sk["damage_examples"]]
     return "\n".join(lines)
 

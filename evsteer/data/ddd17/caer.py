@@ -14,7 +14,32 @@ WIDTH = SENSOR_WIDTH
 HEIGHT = SENSOR_HEIGHT
 
 ALLOC_ROWS = 2048  # every dataset starts at this many rows and grows by as many, hence a zero tail ...
-CHUNK_ROWS = 128  # ... and is chunked in blocks of this many rows
+CHUNK_ROWS = 128  # ... and is chunked, and written, in whole blocks of this many rows
+
+# the OpenXC signal groups the recorder (ddd20-utils record.py) creates in every file, whether the car sends them or not
+SIGNAL_GROUPS = (
+    "accelerator_pedal_position",
+    "brake_pedal_status",
+    "engine_speed",
+    "fine_odometer_since_restart",
+    "fuel_consumed_since_restart",
+    "fuel_level",
+    "headlamp_status",
+    "high_beam_status",
+    "ignition_status",
+    "lateral_acceleration",
+    "latitude",
+    "longitude",
+    "longitudinal_acceleration",
+    "odometer",
+    "parking_brake_status",
+    "steering_wheel_angle",
+    "torque_at_transmission",
+    "transmission_gear_position",
+    "gear_lever_position",
+    "vehicle_speed",
+    "windshield_wiper_status",
+)
 
 EVENT_DTYPE = np.dtype([("t", "<i8"), ("x", "<u2"), ("y", "<u2"), ("p", "u1")])  # a decoded polarity event
 
@@ -42,6 +67,8 @@ IMU6_SIZE = 36
 IMU9_SIZE = 48
 SPECIAL_SIZE = 8
 EVENT_SIZES = {SPECIAL: SPECIAL_SIZE, POLARITY: POLARITY_SIZE, FRAME: FRAME_SIZE, IMU6: IMU6_SIZE, IMU9: IMU9_SIZE}
+# eoffset: where an event's main timestamp lies (libcaer: the frame's is ts_endframe, word 2)
+TS_OFFSETS = {SPECIAL: 4, POLARITY: 4, FRAME: 8, IMU6: 4, IMU9: 4}
 
 TS_BITS = 31
 TS_MASK = (1 << TS_BITS) - 1
@@ -49,14 +76,18 @@ TS_MASK = (1 << TS_BITS) - 1
 # special event types (bits 1..7 of the data word)
 TIMESTAMP_WRAP = 0
 TIMESTAMP_RESET = 1
+WRAP_MARKER_TS = 0x7FFFFFFF  # libcaer stamps TIMESTAMP_WRAP with INT32_MAX in a packet of the ending epoch
+
+# frame info word (libcaer frame.h): bit 0 valid, bits 1..3 the number of color channels
+FRAME_COLOR_CHANNELS_SHIFT = 1
+GRAYSCALE = 1
+FRAME_INFO = 1 | GRAYSCALE << FRAME_COLOR_CHANNELS_SHIFT
 
 
-def encode_header(
-    etype: int, esize: int, eoverflow: int, capacity: int, number: int, valid: int, eoffset: int = 4, esource: int = 1
-) -> np.ndarray:
-    """One 28-byte packet header as uint8."""
+def encode_header(etype: int, eoverflow: int, number: int, valid: int, esource: int = 1) -> np.ndarray:
+    """One 28-byte packet header as uint8, sized as cAER sends packets: capacity = number of events."""
     header = np.zeros(1, HEADER_DTYPE)
-    header[0] = (etype, esource, esize, eoffset, eoverflow, capacity, number, valid)
+    header[0] = (etype, esource, EVENT_SIZES[etype], TS_OFFSETS[etype], eoverflow, number, number, valid)
     return header.view(np.uint8)
 
 
@@ -80,13 +111,15 @@ def polarity_words(
 def frame_payload(
     image: np.ndarray, ts_start_frame: int, ts_end_frame: int, ts_start_exposure: int, ts_end_exposure: int
 ) -> np.ndarray:
-    """Payload of one full-sensor frame event (36-byte header, then uint16 pixels row-major)."""
+    """Payload of one full-sensor grayscale frame event (36-byte header, then uint16 pixels row-major).
+
+    The four times are full device times; like every libcaer timestamp only their low 31 bits are stored, the epoch
+    goes in the packet's ``eoverflow``.
+    """
     if image.shape != (HEIGHT, WIDTH) or image.dtype != np.uint16:
         raise ValueError(f"frame must be uint16 {(HEIGHT, WIDTH)}, got {image.dtype} {image.shape}")
-    words = np.array(
-        [1, ts_start_frame, ts_end_frame, ts_start_exposure, ts_end_exposure, WIDTH, HEIGHT, 0, 0], np.int64
-    )
-    header = (words & 0xFFFFFFFF).astype("<u4")
+    times = np.array([ts_start_frame, ts_end_frame, ts_start_exposure, ts_end_exposure], np.int64) & TS_MASK
+    header = np.array([FRAME_INFO, *times, WIDTH, HEIGHT, 0, 0], "<u4")
     return np.concatenate([header.view(np.uint8), image.astype("<u2", copy=False).reshape(-1).view(np.uint8)])
 
 

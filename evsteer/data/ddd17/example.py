@@ -1,17 +1,20 @@
 """A small recording with known content (a bar sweeping across the sensor), for trying the reader and for tests.
 
-The device clock starts half the duration before a 2^31 µs wrap, so every example exercises wrap unwrapping.
+The device clock starts half the duration before a 2^31 µs wrap, so every example exercises wrap unwrapping. As the
+recorder did, the writer keeps whole 128-row blocks only: the last packets (under 128) are lost, and the signals are
+logged on past the events until they fill whole blocks, so that they cover every event written.
 """
 
 from __future__ import annotations
 
+import math
 import os
 from pathlib import Path
 
 import numpy as np
 
 from evsteer.data.ddd17 import caer
-from evsteer.data.ddd17.caer import EVENT_DTYPE
+from evsteer.data.ddd17.caer import CHUNK_ROWS, EVENT_DTYPE
 from evsteer.data.ddd17.clock import ClockModel
 from evsteer.data.ddd17.writer import write_recording
 
@@ -54,7 +57,8 @@ def write_example_recording(
     rng = np.random.default_rng(seed)
     t_start = (1 << caer.TS_BITS) - int(seconds * 5e5)
     times, images = example_frames(seconds, fps, t_start)
-    signal_device = np.arange(t_start, t_start + int(seconds * 1e6), 100_000, dtype=np.int64)
+    n_signal = -(-math.ceil(seconds * 10) // CHUNK_ROWS) * CHUNK_ROWS
+    signal_device = t_start + 100_000 * np.arange(n_signal, dtype=np.int64)
     phase = (signal_device - t_start) / 1e6
     signals = {
         "steering_wheel_angle": (clock.to_host(signal_device), 30.0 * np.sin(2 * np.pi * phase / 4.0)),

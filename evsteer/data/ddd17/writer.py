@@ -1,7 +1,9 @@
 """Write recordings in the raw DDD17/DDD20 layout, as the original recorder (ddd20-utils ``record.py``) did.
 
-Every stream is a dataset that starts at 2048 rows, grows by 2048 and is chunked in 128-row blocks, so each one
-ends in a zero tail. ``dvs/data`` holds one cAER packet per row, in host arrival order.
+``dvs/data`` holds one cAER packet per row, in host arrival order, as libcaer and cAER's network output made them:
+31-bit timestamps with the epoch in ``eoverflow``, no packet across a clock wrap, the TIMESTAMP_WRAP marker last in
+its epoch. Every stream (``dvs`` and each of the recorder's vehicle-signal groups, given or not) is written in whole
+128-row blocks, the last partial block lost, into an allocation of 2048-row steps that always ends in a zero tail.
 """
 
 from __future__ import annotations
@@ -45,15 +47,17 @@ def _polarity_packets(
     new_packet = new_group | (rank % packet_events == 0)
     starts = np.flatnonzero(new_packet)
     ends = np.r_[starts[1:], len(t)]
+    valid_before = np.r_[0, np.cumsum(words[:, 0] & 1)]
     packets = []
     for s, e in zip(starts, ends):
-        n = int(e - s)
-        header = caer.encode_header(caer.POLARITY, caer.POLARITY_SIZE, int(epoch[s]), n, n, n)
+        n_valid = int(valid_before[e] - valid_before[s])
+        header = caer.encode_header(caer.POLARITY, int(epoch[s]), int(e - s), n_valid)
         packets.append((int(t[e - 1]), header, words[s:e].reshape(-1).view(np.uint8)))
     return packets
 
 
 def _frame_packets(frame_times: np.ndarray, frames: np.ndarray) -> list[tuple[int, np.ndarray, np.ndarray]]:
+    """One packet per frame, in the epoch of its end of frame (a frame begun before a wrap ends after it)."""
     times = np.asarray(frame_times, np.int64)
     if times.ndim == 1:  # end-of-frame times only: exposure = whole frame of zero length
         times = np.stack([times, times, times, times], axis=1)
@@ -62,7 +66,7 @@ def _frame_packets(frame_times: np.ndarray, frames: np.ndarray) -> list[tuple[in
     packets = []
     for (t_start, t_end, e_start, e_end), image in zip(times, frames):
         payload = caer.frame_payload(image, int(t_start), int(t_end), int(e_start), int(e_end))
-        header = caer.encode_header(caer.FRAME, caer.FRAME_SIZE, int(t_end) >> caer.TS_BITS, 1, 1, 1)
+        header = caer.encode_header(caer.FRAME, int(t_end) >> caer.TS_BITS, 1, 1)
         packets.append((int(t_end), header, payload))
     return packets
 
@@ -70,42 +74,56 @@ def _frame_packets(frame_times: np.ndarray, frames: np.ndarray) -> list[tuple[in
 def _imu_packets(t_first: int, t_last: int, rate_hz: float, packet_us: int, rng: np.random.Generator):
     """IMU6 packets carrying a gravity vector plus noise (present in real recordings, unused by the tools)."""
     times = np.arange(t_first, t_last, int(1e6 / rate_hz), dtype=np.int64)
+    epoch = times >> caer.TS_BITS
+    slot = (times & caer.TS_MASK) // packet_us
+    cuts = np.flatnonzero((np.diff(slot) != 0) | (np.diff(epoch) != 0)) + 1
     packets = []
-    for slot_times in np.split(times, np.flatnonzero(np.diff(times // packet_us)) + 1):
+    for slot_times in np.split(times, cuts):
         n = len(slot_times)
         if n == 0:
             continue
         accel = np.array([0.0, -1.0, 0.0]) + rng.normal(0, 0.02, (n, 3))
         gyro = rng.normal(0, 0.5, (n, 3))
         payload = caer.imu6_payload(slot_times, accel, gyro)
-        header = caer.encode_header(caer.IMU6, caer.IMU6_SIZE, int(slot_times[0]) >> caer.TS_BITS, n, n, n)
+        header = caer.encode_header(caer.IMU6, int(slot_times[0]) >> caer.TS_BITS, n, n)
         packets.append((int(slot_times[-1]), header, payload))
     return packets
 
 
 def _wrap_packets(t_first: int, t_last: int) -> list[tuple[int, np.ndarray, np.ndarray]]:
-    """One TIMESTAMP_WRAP special packet at every device-clock wrap inside the recording."""
+    """One TIMESTAMP_WRAP special packet at every device-clock wrap inside the recording.
+
+    As libcaer makes it: stamped INT32_MAX in a packet of the epoch that ends, so its 64-bit time is the last µs
+    before the wrap and cAER's output (packets ordered by timestamp) sends it after every packet of that epoch and
+    before any of the next.
+    """
     packets = []
     for epoch in range((t_first >> caer.TS_BITS) + 1, (t_last >> caer.TS_BITS) + 1):
-        t_wrap = epoch << caer.TS_BITS
-        header = caer.encode_header(caer.SPECIAL, caer.SPECIAL_SIZE, epoch, 1, 1, 1)
-        packets.append((t_wrap, header, caer.special_payload(caer.TIMESTAMP_WRAP, t_wrap)))
+        header = caer.encode_header(caer.SPECIAL, epoch - 1, 1, 1)
+        payload = caer.special_payload(caer.TIMESTAMP_WRAP, caer.WRAP_MARKER_TS)
+        packets.append(((epoch << caer.TS_BITS) - 1, header, payload))
     return packets
 
 
+def _whole_blocks(n: int) -> int:
+    """Rows the recorder kept of ``n``: it wrote only full 128-row blocks."""
+    return n // CHUNK_ROWS * CHUNK_ROWS
+
+
 def _allocated(n: int) -> int:
-    return max(ALLOC_ROWS, -(-n // ALLOC_ROWS) * ALLOC_ROWS)
+    """Rows allocated for ``n`` written rows: the recorder grew by 2048 rows whenever the allocation filled up."""
+    return (n // ALLOC_ROWS + 1) * ALLOC_ROWS
 
 
 def _write_dvs(group: h5py.Group, host_us: np.ndarray, headers: list[np.ndarray], payloads: list[np.ndarray]) -> None:
-    n = len(host_us)
+    n = _whole_blocks(len(host_us))
     data = group.create_dataset(
         "data", (_allocated(n), 3), maxshape=(None, 3), chunks=(CHUNK_ROWS, 3), dtype=h5py.vlen_dtype(np.uint8)
     )
     stamps = group.create_dataset("timestamp", (_allocated(n),), maxshape=(None,), chunks=(CHUNK_ROWS,), dtype=np.int64)
     for start in range(0, n, CHUNK_ROWS):
-        stop = min(start + CHUNK_ROWS, n)
-        block = np.empty((stop - start, 3), dtype=object)
+        stop = start + CHUNK_ROWS
+        block = np.empty((CHUNK_ROWS, 3), dtype=object)
         for i in range(start, stop):
             block[i - start] = (_ascii_us(host_us[i]), headers[i], payloads[i])
         data[start:stop] = block
@@ -117,13 +135,13 @@ def _write_signal(group: h5py.Group, host_us: np.ndarray, values: np.ndarray) ->
     values = np.asarray(values, np.float64)
     if host_us.shape != values.shape or host_us.ndim != 1:
         raise ValueError(f"signal {group.name}: times and values must be 1-D of one length")
-    n = len(host_us)
+    n = _whole_blocks(len(host_us))
     data = group.create_dataset(
         "data", (_allocated(n), 2), maxshape=(None, 2), chunks=(CHUNK_ROWS, 2), dtype=np.float64
     )
     stamps = group.create_dataset("timestamp", (_allocated(n),), maxshape=(None,), chunks=(CHUNK_ROWS,), dtype=np.int64)
-    data[:n] = np.stack([host_us.astype(np.float64), values], axis=1)
-    stamps[:n] = host_us
+    data[:n] = np.stack([host_us[:n].astype(np.float64), values[:n]], axis=1)
+    stamps[:n] = host_us[:n]
 
 
 def write_recording(
@@ -145,10 +163,16 @@ def write_recording(
     ``x``, ``y``, ``p`` and optionally ``valid`` (0 writes the event with its valid bit cleared); an iterable of such
     chunks is packed chunk by chunk. ``frames``: uint16 (N, HEIGHT, WIDTH) with ``frame_times`` (N,) end-of-frame
     device µs or (N, 4) ``[start frame, end frame, start exposure, end exposure]``. ``signals``: name -> (host µs,
-    values).
+    values), names from ``caer.SIGNAL_GROUPS``; the groups not given are written empty.
+    Like the recorder, only whole 128-row blocks are written: the packets arriving last and the last samples of each
+    signal, fewer than 128, are lost, so callers that need data up to some time give a run-out beyond it.
     Packets arrive on the host ``clock`` after their last timestamp; ``seed`` drives the arrival jitter and IMU noise.
     The file is written in place: callers that need atomicity write to a temporary name and rename.
     """
+    signals = dict(signals or {})
+    unknown = sorted(set(signals) - set(caer.SIGNAL_GROUPS))
+    if unknown:
+        raise ValueError(f"signals {unknown} are not among the recorder's groups ({', '.join(caer.SIGNAL_GROUPS)})")
     rng = np.random.default_rng(seed)
     chunks = [events] if isinstance(events, np.ndarray) else events
     packets = []
@@ -168,9 +192,9 @@ def write_recording(
     if packets:
         t_first = min(p[0] for p in packets) if t_first is None else t_first
         t_last = max(p[0] for p in packets)
-        packets += _wrap_packets(t_first, t_last)
         if imu_rate_hz:
             packets += _imu_packets(t_first, t_last, imu_rate_hz, packet_us, rng)
+        packets += _wrap_packets(t_first, t_last)  # appended last: a data packet ending on the marker's µs sorts first
     last_ts = np.array([p[0] for p in packets], np.int64)
     order = np.argsort(last_ts, kind="stable")
     arrival = clock.to_host(last_ts[order]) + clock.latency_us
@@ -179,6 +203,7 @@ def write_recording(
 
     with h5py.File(path, "w") as f:
         _write_dvs(f.create_group("dvs"), arrival, [packets[i][1] for i in order], [packets[i][2] for i in order])
-        for name, (host_us, values) in (signals or {}).items():
-            _write_signal(f.create_group(name), host_us, values)
+        empty = np.zeros(0, np.int64)
+        for name in caer.SIGNAL_GROUPS:
+            _write_signal(f.create_group(name), *signals.get(name, (empty, empty)))
     return Path(path)

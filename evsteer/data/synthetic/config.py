@@ -27,7 +27,7 @@ from evsteer.data.synthetic.road import check_scenes
 from evsteer.paths import CONF_DIR
 
 CONDITION_GROUP = "synth/condition"
-GENERATOR_VERSION = 2  # bump when the generator's output for a given config changes
+GENERATOR_VERSION = 3  # bump when the generator's output for a given config changes
 
 Schema = TypeVar("Schema")
 

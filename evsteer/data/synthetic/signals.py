@@ -1,14 +1,19 @@
 """CAN-bus (OpenXC) vehicle signals of a synthetic drive, on the host clock like the real recorder logged them.
 
 Fast signals come at ~10 Hz with a few ms of bus jitter, GPS at ~1 Hz. Names and units follow DDD17; the
-steering wheel angle is + for left (counter-clockwise) turns.
+steering wheel angle is + for left (counter-clockwise) turns. The recorder keeps only whole 128-row blocks of a
+signal, so each one is logged on past the end of the drive (the car's final state held) until its samples fill
+whole blocks: none of the drive's samples is lost.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from evsteer.data.ddd17 import ClockModel
+from evsteer.data.ddd17.caer import CHUNK_ROWS
 from evsteer.data.synthetic.vehicle import DriverParams, Trajectory
 
 ORIGIN_LAT, ORIGIN_LON = 47.3769, 8.5417  # deg, where the synthetic world's (0, 0) lies
@@ -16,9 +21,13 @@ EARTH_M_PER_DEG = 111_320.0
 
 
 def _sample_times(seconds: float, rate_hz: float, rng: np.random.Generator) -> np.ndarray:
-    t = np.arange(0.0, seconds, 1.0 / rate_hz) + rng.uniform(0, 1.0 / rate_hz)
-    t = t + rng.uniform(-0.004, 0.004, len(t))
-    return np.sort(np.clip(t[t < seconds], 0, seconds))
+    """Sample times (s) from 0 with a random phase, on past ``seconds`` to a whole number of 128-sample blocks."""
+    period = 1.0 / rate_hz
+    phase = rng.uniform(0, period)
+    in_drive = max(1, math.ceil((seconds - phase) / period))
+    n = -(-in_drive // CHUNK_ROWS) * CHUNK_ROWS
+    t = np.arange(n) * period + phase + rng.uniform(-0.004, 0.004, n)
+    return np.sort(np.clip(t, 0, None))
 
 
 def vehicle_signals(
@@ -30,7 +39,11 @@ def vehicle_signals(
     rng: np.random.Generator,
     driver: DriverParams | None = None,
 ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """name -> (host µs, value) for the recording's CAN signals (``driver``: default ``DriverParams()``)."""
+    """name -> (host µs, value) for the recording's CAN signals (``driver``: default ``DriverParams()``).
+
+    Each signal runs on past ``seconds`` to whole 128-sample blocks (holding the drive's last state), so that the
+    recorder's trimming leaves every sample of the drive.
+    """
     driver = DriverParams() if driver is None else driver
 
     def host(t: np.ndarray) -> np.ndarray:
