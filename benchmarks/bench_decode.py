@@ -6,6 +6,8 @@ Writes a recording (default 60 s at ~1 M events/s) to a temporary folder, then p
 ``Recording.events()`` (HDF5 reading included) next to a straightforward per-packet decoder (one h5py read and one
 NumPy decode per row), their ratio, the time to read only the rows, and the peak memory of iterating the recording
 in one-second windows against reading it whole (peak resident set of a fresh process).
+``events()`` is timed twice: its first call in the process also pays numba's one-time start (loading the compiled
+kernels from numba's cache, ~0.3 s; compiling them, ~3 s, when there is no cache yet), the second is the steady rate.
 Targets: >= 50 M events/s on one core, >= 4x the per-packet decoder.
 """
 
@@ -119,10 +121,13 @@ def main() -> None:
         )
         read_rows_only(path)  # warm the page cache for both decoders alike
         rows_s = read_rows_only(path)
-        t = time.perf_counter()
-        with Recording(path) as rec:
-            n = len(rec.events())
-        ours = time.perf_counter() - t
+        times = []
+        for _ in range(2):  # the first call in the process, then the steady rate
+            t = time.perf_counter()
+            with Recording(path) as rec:
+                n = len(rec.events())
+            times.append(time.perf_counter() - t)
+        first, ours = times
         t = time.perf_counter()
         n_base = per_packet_decode(path)
         base = time.perf_counter() - t
@@ -132,8 +137,9 @@ def main() -> None:
     print(f"events                      {n:,}")
     print(f"rows read only (h5py)       {rows_s:6.2f} s")
     print(f"Recording.events()          {ours:6.2f} s  {n / ours / 1e6:7.1f} M events/s  (target >= 50)")
+    print(f"  first call in the process {first:6.2f} s  {n / first / 1e6:7.1f} M events/s  (numba's start included)")
     print(f"per-packet decoder          {base:6.2f} s  {n / base / 1e6:7.1f} M events/s")
-    print(f"ratio                       {base / ours:6.1f}x  (target >= 4x)")
+    print(f"ratio                       {base / ours:6.1f}x  (target >= 4x; first call {base / first:.1f}x)")
     print(
         f"  of which the output's first touch {floor:5.2f} s (allocate + fill {n * 13 / 1e6:,.0f} MB from ready "
         f"columns); without it {n / (ours - floor) / 1e6:.1f} M events/s"
@@ -142,7 +148,7 @@ def main() -> None:
         f"peak resident memory, 1 s windows {windowed / 1e6:7.1f} MB   whole read {full / 1e6:7.1f} MB "
         f"(fresh processes, interpreter and libraries included)"
     )
-    print(f"threads: OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')} (decode is single-threaded NumPy)")
+    print(f"threads: OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')} (decode is single-threaded)")
 
 
 if __name__ == "__main__":

@@ -1,5 +1,6 @@
 """Raw DDD17/DDD20 recordings: ``caer`` byte layout, ``decode`` rows to events and frames with diagnostics,
-``clock`` device <-> host time, ``recording`` the reading API, ``writer`` the recorder; ``summary``, ``example`` on top.
+``heap`` payload cells straight from the file, ``polarity`` the fused event pass, ``clock`` device <-> host time,
+``recording`` the reading API, ``writer`` the recorder; ``summary``, ``example`` on top.
 """
 
 from evsteer.data.ddd17.caer import EVENT_DTYPE

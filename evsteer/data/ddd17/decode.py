@@ -1,8 +1,9 @@
 """Decode rows of ``dvs/data`` into device-clock events and frames, counting what is skipped and why.
 
-Rows are decoded in groups holding about a megabyte of payload, with NumPy views: small enough that every
-intermediate stays in cache. Device timestamps are unwrapped with each packet's ``eoverflow``; mapping them onto
-the host clock is the caller's job.
+Rows are decoded in groups holding about a megabyte of payload, their cells taken in place from the file where
+``heap`` can, polarity events in one fused pass (``polarity``). Device timestamps are unwrapped with each packet's
+``eoverflow``; ``decode_rows`` gives them on the device clock, or writes them on the host clock into an
+``EventSink``.
 """
 
 from __future__ import annotations
@@ -11,13 +12,18 @@ from collections import Counter
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from itertools import pairwise
+from typing import NamedTuple
 
 import h5py
 import numpy as np
 
 from evsteer.data.ddd17 import caer
+from evsteer.data.ddd17.heap import HeapCells
+from evsteer.data.ddd17.polarity import EventSink, decode_device, packet_words
 
-GROUP_BYTES = 1 << 20  # payload bytes decoded at once (about 128k events)
+GROUP_BYTES = 1 << 20  # payload bytes per group (about 128k events); unsorted_packets counts groups and
+# damage_examples come in group order, so this size is part of the diagnostics (16 MB groups: 60 M events in 0.69 s
+# instead of 0.81 s on our 2-core VMs, with other counts)
 DAMAGE_EXAMPLES = 5
 SPECIAL_NAMES = {
     0: "timestamp_wrap",
@@ -59,6 +65,13 @@ class Diagnostics:
         out["packets"] = {caer.ETYPE_NAMES.get(k, str(k)): v for k, v in sorted(self.packets.items())}
         out["special_events"] = {SPECIAL_NAMES.get(k, f"type {k}"): v for k, v in sorted(self.special_events.items())}
         return out
+
+
+class Headers(NamedTuple):
+    """Packet headers of a range of rows: ``parsed`` where the cell is HEADER_SIZE bytes (else zeros), cell sizes."""
+
+    parsed: np.ndarray
+    size: np.ndarray
 
 
 @dataclass
@@ -113,6 +126,7 @@ class PacketDecoder:
         rotate180: bool = False,
     ):
         self._data = data
+        self._heap = HeapCells(data) if HeapCells.usable(data) else None
         self._rotate180 = rotate180
         self._row_host = row_host
         self._diag = diagnostics
@@ -127,6 +141,24 @@ class PacketDecoder:
         except OSError as exc:
             raise self._error(f"rows {start}..{stop} of 'dvs/data' cannot be read ({exc})") from None
 
+    def _cells(self, start: int, stop: int, column: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Cells of rows [start, stop) of ``column`` as (bytes, offset of each cell, its length): in place in the
+        mapped file where ``heap`` can find them, else read through h5py and joined."""
+        found = None if self._heap is None else self._heap.read(start, stop, column)
+        if found is not None:
+            return found
+        cells = self._read(start, stop, column)
+        lengths = np.fromiter((c.size for c in cells), np.int64, len(cells))
+        return np.concatenate([np.zeros(0, np.uint8), *cells]), np.cumsum(lengths) - lengths, lengths
+
+    def _headers(self, first: int, last: int) -> Headers:
+        """The packet headers of rows [first, last), parsed where their cell is HEADER_SIZE bytes."""
+        buf, offsets, size = self._cells(first, last, 1)
+        parsed = np.zeros(len(size), caer.HEADER_DTYPE)
+        whole = np.flatnonzero(size == caer.HEADER_SIZE)
+        parsed[whole] = buf[offsets[whole, None] + np.arange(caer.HEADER_SIZE)].reshape(-1).view(caer.HEADER_DTYPE)
+        return Headers(parsed, size)
+
     def _damaged(self, row: int, problem: str, count: bool) -> None:
         message = f"dvs/data row {row}: {problem}"
         if self._strict:
@@ -136,14 +168,12 @@ class PacketDecoder:
             if len(self._diag.damage_examples) < DAMAGE_EXAMPLES:
                 self._diag.damage_examples.append(message)
 
-    def _parse_headers(
-        self, start: int, header_cells: np.ndarray, payload_len: np.ndarray | None
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Headers of rows start.. and which rows hold a sound packet (damage reported for rows not yet seen)."""
-        n = len(header_cells)
+    def _check(self, start: int, header: Headers, payload_len: np.ndarray | None) -> np.ndarray:
+        """Which rows start.. hold a sound packet (damage reported for rows not yet seen)."""
+        headers, header_len = header
+        n = len(headers)
         host = self._row_host[start : start + n]
         new = ~self._seen[start : start + n]
-        header_len = np.fromiter((c.size for c in header_cells), np.int64, n)
         present = (host > 0) & (header_len > 0)
         ok = present & (header_len == caer.HEADER_SIZE)
         for i in np.flatnonzero(present & ~ok):  # counted once, when the payloads are parsed too
@@ -152,11 +182,8 @@ class PacketDecoder:
                 f"header is {header_len[i]} bytes, expected {caer.HEADER_SIZE}",
                 new[i] and payload_len is not None,
             )
-        headers = np.zeros(n, caer.HEADER_DTYPE)
-        if ok.any():
-            headers[ok] = np.concatenate(list(header_cells[ok])).view(caer.HEADER_DTYPE)
         if payload_len is None:
-            return headers, ok
+            return ok
         etype, esize = headers["etype"].astype(np.int64), headers["esize"].astype(np.int64)
         capacity, number = headers["ecapacity"].astype(np.int64), headers["enumber"].astype(np.int64)
         known = (etype >= 0) & (etype < len(_EXPECTED_SIZE))
@@ -169,44 +196,51 @@ class PacketDecoder:
         ok &= sound
         self._diag.rows_decoded += int(new.sum())
         self._diag.empty_rows += int((new & ~present).sum())
-        for kind, count in zip(*np.unique(etype[ok & new], return_counts=True)):
-            self._diag.packets[int(kind)] += int(count)
-        return headers, ok
+        counts = np.bincount(etype[ok & new], minlength=len(_EXPECTED_SIZE))  # ok: a known type, 0..4
+        for kind in np.flatnonzero(counts):
+            self._diag.packets[int(kind)] += int(counts[kind])
+        return ok
 
-    def group_ranges(self, first: int, last: int) -> tuple[list[tuple[int, int, np.ndarray]], int]:
-        """Row ranges of about GROUP_BYTES of payload within [first, last), their header cells, and an event bound."""
-        header_cells = self._read(first, last, 1)
-        headers, ok = self._parse_headers(first, header_cells, None)
+    def group_ranges(self, first: int, last: int) -> tuple[list[tuple[int, int, Headers]], int]:
+        """Row ranges of about GROUP_BYTES of payload within [first, last), their headers, and an event bound."""
+        header = self._headers(first, last)
+        headers, ok = header.parsed, self._check(first, header, None)
         weight = np.where(ok, np.clip(headers["ecapacity"].astype(np.int64) * headers["esize"], 0, None), 0) + 64
         polarity = ok & (headers["etype"] == caer.POLARITY)
         n_events = int(np.clip(headers["enumber"][polarity].astype(np.int64), 0, None).sum())
         cuts = np.searchsorted(np.cumsum(weight), np.arange(GROUP_BYTES, weight.sum() + GROUP_BYTES, GROUP_BYTES))
         bounds = np.unique(np.r_[0, np.minimum(cuts + 1, len(weight)), len(weight)])
-        ranges = [(first + int(a), first + int(b), header_cells[a:b]) for a, b in pairwise(bounds)]
+        ranges = [
+            (first + int(a), first + int(b), Headers(headers[a:b], header.size[a:b])) for a, b in pairwise(bounds)
+        ]
         return ranges, n_events
 
-    def decode_rows(self, start: int, stop: int, header_cells: np.ndarray, events: bool = True) -> DecodedGroup:
+    def decode_rows(
+        self, start: int, stop: int, header: Headers, events: bool = True, sink: EventSink | None = None
+    ) -> DecodedGroup:
         """Decode rows [start, stop) (polarity events only if ``events``); diagnostics count each row, and each
-        row's events, once however often they are decoded."""
-        payloads = self._read(start, stop, 2)
-        n = len(payloads)
-        payload_len = np.fromiter((c.size for c in payloads), np.int64, n)
-        headers, ok = self._parse_headers(start, header_cells, payload_len)
+        row's events, once however often they are decoded. With a ``sink`` the events go there, on the host clock,
+        and the group's own event arrays are empty."""
+        buf, offsets, payload_len = self._cells(start, stop, 2)
+        headers, ok = header.parsed, self._check(start, header, payload_len)
         new = ~self._seen[start:stop]
         etype, number = headers["etype"], headers["enumber"].astype(np.int64)
 
+        def payload(i: int) -> np.ndarray:
+            return buf[offsets[i] : offsets[i] + payload_len[i]]
+
         polarity = np.flatnonzero(ok & (etype == caer.POLARITY) & (number > 0) & events)
         new_events = ~self._events_seen[start:stop]
-        device_t, x, y, p = self._decode_polarity(payloads[polarity], headers[polarity], new_events[polarity])
+        device_t, x, y, p = self._decode_polarity(buf, offsets[polarity], headers[polarity], new_events[polarity], sink)
         first_event_device = None
         if len(polarity):
             last = polarity[-1]
-            first_ts = int(payloads[last][4:8].view("<u4")[0]) & caer.TS_MASK
+            first_ts = int(payload(last)[4:8].view("<u4")[0]) & caer.TS_MASK
             first_event_device = first_ts | int(headers["eoverflow"][last]) << caer.TS_BITS
 
         frame_t, frame_exposure, frame_images = [], [], []
         for i in np.flatnonzero(ok & (etype == caer.FRAME) & (number > 0)):
-            words = payloads[i][: caer.FRAME_HEADER_SIZE].view("<u4").astype(np.int64)
+            words = payload(i)[: caer.FRAME_HEADER_SIZE].view("<u4").astype(np.int64)
             if words[5] != caer.WIDTH or words[6] != caer.HEIGHT:
                 problem = f"frame of {words[5]}x{words[6]} pixels, expected {caer.WIDTH}x{caer.HEIGHT}"
                 self._damaged(start + i, problem, new[i])
@@ -216,11 +250,11 @@ class PacketDecoder:
             exposure = [w | overflow for w in (words[3], words[4])]
             frame_t.append(t_end)
             frame_exposure.append([e - (1 << caer.TS_BITS) if e > t_end and overflow else e for e in exposure])
-            image = payloads[i][caer.FRAME_HEADER_SIZE :].view("<u2").reshape(caer.HEIGHT, caer.WIDTH)
-            frame_images.append(image[::-1, ::-1] if self._rotate180 else image)
+            image = payload(i)[caer.FRAME_HEADER_SIZE :].view("<u2").reshape(caer.HEIGHT, caer.WIDTH)
+            frame_images.append(np.array(image[::-1, ::-1] if self._rotate180 else image))  # not a view of the file
 
         for i in np.flatnonzero(ok & (etype == caer.SPECIAL) & (number > 0) & new):
-            kinds = _special_kinds(payloads[i], number[i])
+            kinds = _special_kinds(payload(i), number[i])
             for kind, count in zip(*np.unique(kinds, return_counts=True)):
                 self._diag.special_events[int(kind)] += int(count)
             self._diag.clock_wraps += int(np.count_nonzero(kinds == caer.TIMESTAMP_WRAP))
@@ -241,49 +275,36 @@ class PacketDecoder:
         )
 
     def _decode_polarity(
-        self, payloads: np.ndarray, headers: np.ndarray, new: np.ndarray
+        self, buf: np.ndarray, offsets: np.ndarray, headers: np.ndarray, new: np.ndarray, sink: EventSink | None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Valid, on-sensor events of polarity packets, time-sorted; invalid ones counted for rows not yet seen."""
-        if len(payloads) == 0:
-            empty = np.zeros(0, np.int64)
-            return empty, empty.astype(np.uint16), empty.astype(np.uint16), empty.astype(np.uint8)
-        capacity = headers["ecapacity"].astype(np.int64)
+        """Valid, on-sensor events of polarity packets, time-sorted (into ``sink`` if given); invalid and off-sensor
+        ones counted for rows not yet seen."""
+        empty = np.zeros(0, np.int64), np.zeros(0, np.uint16), np.zeros(0, np.uint16), np.zeros(0, np.uint8)
+        if len(offsets) == 0:
+            return empty
         number = headers["enumber"].astype(np.int64)
-        words = np.concatenate(list(payloads)).view("<u4").reshape(-1, 2)
-        if np.any(number < capacity):
-            within = np.arange(len(words)) - np.repeat(np.cumsum(capacity) - capacity, capacity)
-            words = words[within < np.repeat(number, capacity)]
-        data, ts = words[:, 0], words[:, 1]
-        device_t = ts.astype(np.int64)
-        device_t &= caer.TS_MASK
-        overflow = headers["eoverflow"].astype(np.int64) << caer.TS_BITS
-        device_t |= overflow[0] if np.all(overflow == overflow[0]) else np.repeat(overflow, number)
-        x = (data >> 17).astype(np.uint16)
-        y = ((data >> 2) & 0x7FFF).astype(np.uint16)
-        p = ((data >> 1) & 1).astype(np.uint8)
-        keep = (data & 1).astype(bool)
-        outside = (x >= caer.WIDTH) | (y >= caer.HEIGHT)
-        if outside.any() or not keep.all():
-            outside &= keep
-            counted = np.repeat(new, number)
-            self._diag.invalid_events += int((~keep & counted).sum())
-            self._diag.out_of_bounds_events += int((outside & counted).sum())
-            keep &= ~outside
-            device_t, x, y, p = device_t[keep], x[keep], y[keep], p[keep]
-        if self._rotate180:  # after the sensor-bounds check, so that every rotated event stays on the sensor
-            x = np.subtract(caer.WIDTH - 1, x, dtype=np.uint16)
-            y = np.subtract(caer.HEIGHT - 1, y, dtype=np.uint16)
-        if len(device_t) > 1 and (device_t[1:] < device_t[:-1]).any():
-            self._diag.unsorted_packets += int(new.any())
-            order = np.argsort(device_t, kind="stable")
-            device_t, x, y, p = device_t[order], x[order], y[order], p[order]
-        return device_t, x, y, p
+        words, starts = packet_words(buf, offsets, number)
+        packets = starts, number, headers["eoverflow"].astype(np.int64), new
+        sensor = caer.WIDTH, caer.HEIGHT, self._rotate180  # rotated after the sensor-bounds check
+        if sink is not None:
+            invalid, off_sensor, in_order = sink.decode(words, packets, sensor)
+        if sink is None or not in_order:
+            events, invalid, off_sensor, in_order = decode_device(words, packets, sensor)
+            if not in_order:
+                order = np.argsort(events[0], kind="stable")
+                events = tuple(a[order] for a in events)
+            if sink is not None:
+                sink.put(*events)
+        self._diag.invalid_events += invalid
+        self._diag.out_of_bounds_events += off_sensor
+        self._diag.unsorted_packets += int(not in_order and new.any())
+        return empty if sink is not None else events
 
     def iter_groups(self, first: int, last: int, events: bool = True) -> Iterator[DecodedGroup]:
         """Decoded groups of rows [first, last), in order."""
         ranges, _ = self.group_ranges(first, last)
-        for a, b, header_cells in ranges:
-            yield self.decode_rows(a, b, header_cells, events)
+        for a, b, header in ranges:
+            yield self.decode_rows(a, b, header, events)
 
     def clock_samples(self, start: int, stop: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Rows, last device µs and host arrival µs of the sound polarity and frame packets among rows [start, stop),

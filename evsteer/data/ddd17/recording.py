@@ -22,6 +22,7 @@ from evsteer.data.ddd17 import caer
 from evsteer.data.ddd17.caer import CHUNK_ROWS, EVENT_DTYPE
 from evsteer.data.ddd17.clock import ClockFit, ClockSegment, find_resets, robust_clock_fit
 from evsteer.data.ddd17.decode import DecodedGroup, Diagnostics, PacketDecoder
+from evsteer.data.ddd17.polarity import EventSink
 
 FIT_SAMPLES = 1024  # rows sampled over the recording for the clock fit ...
 FIT_RUN = 8  # ... in runs of this many consecutive rows
@@ -30,15 +31,18 @@ FRAME_READ_ON_US = 1_000_000  # frames() looks this far past a window's end for 
 
 
 def _fresh_events(n: int) -> np.ndarray:
-    """An uninitialised event array; large ones in anonymous pages that NumPy does not advise for huge pages.
+    """An uninitialised event array; large ones in anonymous pages, faulted in at once, not advised for huge pages.
 
     Measured on our 2-core VMs for a 130 MB result: allocating and filling costs ~0.25 s in anonymous pages against
-    ~0.7 s with ``np.empty`` (huge-page compaction on first touch), a third of the whole decode time.
+    ~0.7 s with ``np.empty`` (huge-page compaction on first touch), a third of the whole decode time. For the 778 MB
+    of a 60 M-event read, faulting the pages in with the mapping (MAP_POPULATE) takes 0.19-0.22 s against 0.30-0.36 s
+    page by page: the whole ``events()`` 0.84-0.86 s against 0.99-1.00 s (``np.empty``: 2.2-3.0 s).
     """
     size = n * EVENT_DTYPE.itemsize
     if size < 1 << 22:
         return np.empty(n, EVENT_DTYPE)
-    return np.frombuffer(mmap.mmap(-1, size), EVENT_DTYPE)
+    flags = mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS | getattr(mmap, "MAP_POPULATE", 0)  # Linux
+    return np.frombuffer(mmap.mmap(-1, size, flags=flags), EVENT_DTYPE)
 
 
 class RecordingError(ValueError):
@@ -200,30 +204,22 @@ class Recording:
     def events(self, t0_us: int | None = None, t1_us: int | None = None) -> np.ndarray:
         """Valid polarity events with t0 <= t < t1 (host µs), time-sorted: fields t int64, x, y uint16, p uint8."""
         windowed = t0_us is not None or t1_us is not None
-        lo = -np.inf if t0_us is None else t0_us
-        hi = np.inf if t1_us is None else t1_us
         first, last = self._row_range(t0_us, t1_us)
         blocks, capacity = [], 0
+        sink = EventSink(t0_us, t1_us)
         tail_first = None  # host time of the first event of the last polarity packet read
         while first < last:
             pieces = [(fit, *self._decoder.group_ranges(a, b)) for a, b, fit in self._pieces(first, last)]
             bound = sum(piece[2] for piece in pieces)
-            out = _fresh_events(bound)
+            sink.start(_fresh_events(bound))
             capacity += bound
-            n = 0
             for fit, ranges, _ in pieces:
-                for a, b, header_cells in ranges:
-                    group = self._decoder.decode_rows(a, b, header_cells)
-                    t, x, y, p = fit.to_host(group.device_t), group.x, group.y, group.p
-                    if windowed and len(t) and not (t[0] >= lo and t[-1] < hi):  # sorted: only edge groups get a mask
-                        keep = (t >= lo) & (t < hi)
-                        t, x, y, p = t[keep], x[keep], y[keep], p[keep]
-                    part = out[n : n + len(t)]
-                    part["t"], part["x"], part["y"], part["p"] = t, x, y, p
-                    n += len(t)
+                sink.fit = fit
+                for a, b, header in ranges:
+                    group = self._decoder.decode_rows(a, b, header, sink=sink)
                     if group.first_event_device is not None:
                         tail_first = int(fit.to_host(group.first_event_device))
-            blocks.append(out[:n])
+            blocks.append(sink.out[: sink.n])
             # a long last packet may start before t1 while arriving after the margin: read on until one does not
             if t1_us is None or tail_first is not None and tail_first >= t1_us:
                 break
@@ -231,7 +227,7 @@ class Recording:
         out = blocks[0] if len(blocks) == 1 else np.concatenate(blocks or [np.zeros(0, EVENT_DTYPE)])
         if not windowed and len(out) == 0:
             raise self._error("no polarity events in the whole recording")
-        if len(out) > 1 and (out["t"][1:] < out["t"][:-1]).any():
+        if not sink.in_order:
             out = out[np.argsort(out["t"], kind="stable")]
         elif len(out) < capacity // 2:
             out = out.copy()  # do not keep the margins' memory alive
