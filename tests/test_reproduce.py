@@ -1,4 +1,5 @@
-"""evsteer-reproduce end to end on the smoke preset: a table sweep, its table, and resuming it without re-training."""
+"""evsteer-reproduce end to end on the smoke preset: a table sweep, its estimate, its table beside a fuller committed
+one, and resuming it without re-training."""
 
 from __future__ import annotations
 
@@ -13,14 +14,16 @@ import pytest
 from mlflow.tracking import MlflowClient
 
 from evsteer.cli.reproduce import Interrupted, run_child
+from evsteer.tables.spec import load_table_spec
 
 
-def reproduce(root, *overrides):
+def reproduce(root, *overrides, lead=()):
     return subprocess.run(
         [
             sys.executable,
             "-m",
             "evsteer.cli.reproduce",
+            *lead,
             "table1",
             "preset=smoke",
             "modality.window_ms=10,50",
@@ -33,7 +36,23 @@ def reproduce(root, *overrides):
     )
 
 
-def test_smoke_table_runs_writes_its_table_and_resumes_without_retraining(tmp_path):
+def commit_three_seed_table1(results):
+    """A committed Table 1 of 3 seeds in every cell (EVA 0.1 ± 0.2, RMSE 5 ± 1), as the repository has one."""
+    results.mkdir(parents=True)
+    (results / "table1.md").write_text("# Table 1: committed\n")
+    lines = ["table,row,column,metric,ours_mean,ours_std,n_seeds,paper,status,run_ids"]
+    for (row, column), (eva, rmse) in load_table_spec("table1").paper.items():
+        lines += [
+            f"table1,{row},{column},eva,0.1,0.2,3,{eva},ok,a b c",
+            f"table1,{row},{column},rmse_deg,5,1,3,{rmse},ok,a b c",
+        ]
+    (results / "table1.csv").write_text("\n".join(lines) + "\n")
+    return (results / "table1.md").read_bytes(), (results / "table1.csv").read_bytes()
+
+
+def test_smoke_table_goes_beside_a_fuller_committed_one_then_resumes_and_replaces_it_with_force(tmp_path):
+    results = tmp_path / "results"
+    committed = commit_three_seed_table1(results)
     first = reproduce(tmp_path)
     assert first.returncode == 0, first.stderr[-3000:]
     client = MlflowClient(tracking_uri=f"sqlite:///{tmp_path}/mlflow.db")
@@ -41,20 +60,34 @@ def test_smoke_table_runs_writes_its_table_and_resumes_without_retraining(tmp_pa
     runs = client.search_runs(experiments)
     assert sorted(r.data.tags["row"] for r in runs) == ["10", "50"]
     assert all(r.info.status == "FINISHED" and r.data.tags["table"] == "table1" for r in runs)
-    table = (tmp_path / "results" / "table1.md").read_text()
+    out = first.stdout
+    assert "table1 estimate: 2 runs in the grid, 2 to train, 0 already finished" in out
+    assert "2 x resnet50, time unknown (no finished resnet50 smoke run in the store)" in out
+    assert ((results / "table1.md").read_bytes(), (results / "table1.csv").read_bytes()) == committed
+    assert "has 3 seeds and 5 finished cells, this table 1 seed and 2 finished cells: kept it" in out
+    assert "10 ms, EVA: new " in out and "kept 0.100 ± 0.200 (3 seeds): " in out and "--force" in out
+    table = (results / "local" / "table1.md").read_text()
     assert "| 10 ms |" in table and "0.790" in table and table.count("missing") == 6  # 25, 100, 200 ms not run
     assert "Training preset: smoke" in table and "size smoke)" in table
-    assert (tmp_path / "results" / "fig7_rmse_vs_integration_time.png").stat().st_size > 10_000
+    assert (results / "local" / "fig7_rmse_vs_integration_time.png").stat().st_size > 10_000
+    ending = out[out.index("Table 1: ResNet50 on the day_sun subset") :]  # the table printed at the end
+    row_10 = next(line for line in ending.splitlines() if line.startswith("| 10 ms |"))
+    assert row_10 in table and "0.790" in row_10 and "11.53°" in row_10  # ours beside the paper's
+    assert f"wrote {results / 'local' / 'table1.md'}" in ending and "evsteer-reproduce: table1 took " in ending
+    assert ending.rstrip().endswith("(estimated: unknown)")
 
-    second = reproduce(tmp_path)  # e.g. after an interruption: every cell already has a finished run
+    second = reproduce(tmp_path, lead=("--force",))  # e.g. after an interruption: every cell already has a finished run
     assert second.returncode == 0, second.stderr[-3000:]
+    assert "2 runs in the grid, 0 to train, 2 already finished (a run of the same config): nothing to train" in (
+        second.stdout
+    )
     again = client.search_runs(experiments)
     assert sorted(r.info.run_id for r in again) == sorted(r.info.run_id for r in runs)  # nothing trained twice
     sweeps = {s for r in again for s in r.data.tags["sweeps"].split(",")}
     assert len(sweeps) == 2 and all(len(r.data.tags["sweeps"].split(",")) == 2 for r in again)
-    rebuilt = (tmp_path / "results" / "table1.md").read_text()
-    newest = max(sweeps)
-    assert f"Sweep: {newest} (2 finished runs)" in rebuilt
+    rebuilt = (results / "table1.md").read_text()  # --force: the committed table is replaced
+    assert f"Sweep: {max(sweeps)} (2 finished runs)" in rebuilt and "kept it" not in second.stdout
+    assert f"wrote {results / 'table1.md'}" in second.stdout and "(estimated: nothing to train)" in second.stdout
 
 
 def test_a_table_cell_without_imagenet_weights_is_recorded_as_unavailable(tmp_path):

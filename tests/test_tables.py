@@ -3,22 +3,19 @@
 from __future__ import annotations
 
 import csv
-import itertools
 import time
 
 import numpy as np
 import pytest
-from hydra import compose, initialize_config_dir
-from hydra.core.override_parser.overrides_parser import OverridesParser
 from mlflow.tracking import MlflowClient
 
-import evsteer.paths  # noqa: F401  (registers the project_root resolver)
 from evsteer.cli.reproduce import seed_override
-from evsteer.paths import CONF_DIR
 from evsteer.tables.aggregate import collect
+from evsteer.tables.estimate import estimate, job_tags
+from evsteer.tables.estimate import sweep_jobs as estimate_jobs
 from evsteer.tables.figures import figure6, figure7, figure8, relative_error_by_angle
 from evsteer.tables.render import render_markdown, write_table
-from evsteer.tables.spec import load_table_spec, table_names
+from evsteer.tables.spec import compose_train, load_table_spec, table_names
 
 EXPECTED = {
     "table1": {(t, "events") for t in ("10", "25", "50", "100", "200")},
@@ -38,23 +35,10 @@ SUBSETS = {
 }
 
 
-def grid(overrides: list[str]) -> list[list[str]]:
-    """The jobs of a basic-sweeper multirun: one per combination of the sweep overrides' values."""
-    choices = [
-        [f"{o.get_key_element()}={v}" for v in o.sweep_string_iterator()] if o.is_sweep_override() else [o.input_line]
-        for o in OverridesParser.create().parse_overrides(overrides)
-    ]
-    return [list(job) for job in itertools.product(*choices)]
-
-
 def sweep_jobs(table: str, extra: tuple[str, ...] = ()) -> list:
-    """Compose every job of a table's multirun: its grid (hydra.sweeper.params), where ``extra`` replaces or adds
-    keys, as on the command line."""
-    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-        cfg = compose("train", overrides=[f"table={table}"], return_hydra_config=True)
-        swept = {o.key_or_group for o in OverridesParser.create().parse_overrides(list(extra))}
-        params = [f"{k}={v}" for k, v in cfg.hydra.sweeper.params.items() if k.lstrip("+") not in swept]
-        return [compose("train", overrides=[f"table={table}", *job]) for job in grid(params + list(extra))]
+    """Compose every job of a table's multirun as the estimate of evsteer-reproduce sees it: its grid
+    (hydra.sweeper.params), where ``extra`` replaces or adds keys, as on the command line."""
+    return [compose_train(job) for job in estimate_jobs([f"table={table}", *extra])]
 
 
 @pytest.mark.parametrize("table", table_names())
@@ -283,3 +267,24 @@ def test_a_random_init_fallback_never_stands_in_for_imagenet_weights(store):
     assert finished_run(client, experiment, fallback).info.run_id == run_id
     assert finished_run(client, experiment, {"config_hash": "abc"}) is None  # weights available now: train again
     assert finished_run(client, experiment, {"config_hash": "other"}) is None
+
+
+def test_the_estimate_counts_the_jobs_without_a_finished_run_and_times_them_from_the_store(store):
+    client, experiment, tmp = store
+    uri = f"sqlite:///{tmp}/mlflow.db"
+    args = ["table=table1", "modality.window_ms=10,50", "seed=0,1"]
+    done = job_tags(estimate_jobs(args)[0])  # this job has a finished run, which took 2 minutes
+    run_id = client.create_run(experiment, start_time=1_000_000, tags=done).info.run_id
+    client.log_metric(run_id, "test/rmse_deg", 5.0)
+    client.set_terminated(run_id, "FINISHED", end_time=1_120_000)
+    failed = client.create_run(experiment, start_time=0, tags=job_tags(estimate_jobs(args)[1])).info.run_id
+    client.set_terminated(failed, "FAILED", end_time=3_600_000)  # neither done nor timed
+
+    guess = estimate(uri, args)
+    assert guess.jobs == 4 and dict(guess.to_train) == {("resnet50", "cpu"): 3}
+    assert guess.duration() == "about 6.0 min"
+    assert "4 runs in the grid, 3 to train, 1 already finished (a run of the same config)" in guess.describe()
+    assert "3 x resnet50, 2.0 min each (mean of 1 finished resnet50 cpu runs in the store)" in guess.describe()
+    measured = estimate(uri, ["table=table2", "model=resnet18", "modality=events"])  # no resnet18 run in the store
+    assert measured.duration() == "about 40 s" and "measured cpu-preset time" in measured.describe()
+    assert estimate(uri, ["table=table1", "preset=smoke", "modality.window_ms=10"]).duration() == "unknown"

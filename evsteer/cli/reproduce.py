@@ -1,4 +1,4 @@
-"""evsteer-reproduce TABLE [OVERRIDE ...]: run a paper table's sweep (Hydra multirun), then write the table.
+"""evsteer-reproduce TABLE [--force] [OVERRIDE ...]: run a paper table's sweep (Hydra multirun), then write the table.
 
     evsteer-reproduce table1                          # synthetic data, cpu preset: results/table1.md and figures
     evsteer-reproduce table3 preset=smoke seeds=3     # seeds=N runs seeds 0..N-1; seeds=0,4,7 runs those
@@ -6,7 +6,10 @@
     evsteer-reproduce all
 
 Every override goes to ``evsteer-train table=TABLE ...`` unchanged. Cells that already have a finished run with
-the same resolved config are not trained again, so an interrupted table resumes where it stopped.
+the same resolved config are not trained again, so an interrupted table resumes where it stopped. It prints an
+estimate before the sweep, and the table, the files written and the time taken after it. A table never replaces
+one already there with more seeds or more finished cells (it goes into results/local/ beside it, with a
+comparison) unless ``--force`` is given (anywhere on the command line; it is not passed to Hydra).
 """
 
 from __future__ import annotations
@@ -17,12 +20,18 @@ import shlex
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 from hydra.core.override_parser.overrides_parser import OverridesParser
+from hydra.errors import HydraException
 
 from evsteer.cli.table import build_table
+from evsteer.tables.estimate import estimate, format_duration
+from evsteer.tables.render import table_lines, title
 from evsteer.tables.spec import compose_train, table_names
+
+FORCE = "--force"
 
 
 def seed_override(value: str) -> str:
@@ -74,8 +83,10 @@ def store_and_results(table: str, overrides: list[str]) -> tuple[str, Path, Path
     return cfg.logger.tracking_uri, Path(cfg.paths.results_dir), Path(cfg.paths.root_dir)
 
 
-def reproduce(table: str, overrides: list[str], command: str) -> int:
-    """Run one table's sweep under a new sweep id, then write its table from that sweep; the sweep's exit code."""
+def reproduce(table: str, overrides: list[str], command: str, force: bool) -> int:
+    """Run one table's sweep under a new sweep id, then write its table from that sweep and print it; the sweep's
+    exit code."""
+    start = time.monotonic()
     uri, results_dir, root = store_and_results(table, overrides)
     sweep_id = f"{table}-{dt.datetime.now(dt.UTC):%Y%m%dT%H%M%S%f}"
     args = [
@@ -84,6 +95,8 @@ def reproduce(table: str, overrides: list[str], command: str) -> int:
         f"hydra.sweep.dir={root}/multirun/{table}/{sweep_id}",
         *overrides,
     ]
+    guess = estimate(uri, args)
+    print(f"evsteer-reproduce: {table} estimate: {guess.describe()}", flush=True)
     print(f"evsteer-reproduce: sweep {sweep_id}: evsteer-train {shlex.join(args)}", flush=True)
     env = {**os.environ, "EVSTEER_COMMAND": command}
     code = run_child([sys.executable, "-m", "evsteer.training.train", *args], env)
@@ -94,15 +107,21 @@ def reproduce(table: str, overrides: list[str], command: str) -> int:
             file=sys.stderr,
         )
     try:
-        build_table(table, uri, results_dir, sweep_id, command)
+        built = build_table(table, uri, results_dir, sweep_id, command, force)
     except ValueError as exc:  # no finished run in this sweep at all
         print(f"evsteer-reproduce: {exc}", file=sys.stderr)
         return code or 1
+    print("", title(built.result), "", *table_lines(built.result), "", *built.report(), sep="\n")
+    took = format_duration(time.monotonic() - start)
+    print(f"evsteer-reproduce: {table} took {took} (estimated: {guess.duration()})", flush=True)
     return code
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    command = "evsteer-reproduce " + shlex.join(argv)
+    force = FORCE in argv
+    argv = [a for a in argv if a != FORCE]
     tables = table_names()
     if not argv or argv[0] not in tables + ("all",):
         print(__doc__.strip(), file=sys.stderr)
@@ -113,9 +132,8 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"evsteer-reproduce: {exc}", file=sys.stderr)
         return 2
-    command = "evsteer-reproduce " + shlex.join(argv)
     try:
-        codes = [reproduce(t, overrides, command) for t in (tables if argv[0] == "all" else argv[:1])]
+        codes = [reproduce(t, overrides, command, force) for t in (tables if argv[0] == "all" else argv[:1])]
     except (Interrupted, KeyboardInterrupt):
         print(
             "evsteer-reproduce: interrupted; the sweep was stopped, finished cells are kept, re-run the same "
@@ -123,6 +141,9 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 130
+    except HydraException as exc:  # an override that composes no config: nothing was started
+        print(f"evsteer-reproduce: {exc}", file=sys.stderr)
+        return 2
     return max(codes)
 
 

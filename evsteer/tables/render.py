@@ -9,6 +9,12 @@ from pathlib import Path
 from evsteer.tables.aggregate import Cell, TableResult
 
 MISSING = "missing"
+OK = "ok"
+
+
+def cell_status(cell: Cell) -> str:
+    """A cell's status in the CSV: ``ok`` (a number), ``missing`` (no finished run) or why it is unavailable."""
+    return "unavailable: " + cell.unavailable if cell.unavailable else (OK if cell.runs else MISSING)
 
 
 def _metric(cell: Cell, metric: str, digits: int) -> str:
@@ -50,17 +56,15 @@ def header_lines(result: TableResult, command: str) -> list[str]:
     return lines
 
 
-def render_markdown(result: TableResult, command: str) -> str:
-    """The table as in the paper (rows and columns), each metric as ours beside the paper's, under its header."""
+def table_lines(result: TableResult) -> list[str]:
+    """The table as in the paper (rows and columns), each metric as ours beside the paper's, and its missing cells."""
     spec = result.spec
     with_input = any(r.input for r in spec.rows)
     head = [spec.row_header] + (["Input"] if with_input else [])
     for col in spec.columns:
         prefix = f"{col.label} " if len(spec.columns) > 1 else ""
         head += [f"{prefix}EVA (ours)", f"{prefix}EVA (paper)", f"{prefix}RMSE (ours)", f"{prefix}RMSE (paper)"]
-    lines = [f"# Table {spec.name.removeprefix('table')}: {spec.title}", ""]
-    lines += header_lines(result, command)
-    lines += ["", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for row in spec.rows:
         cells = [row.label] + ([row.input or ""] if with_input else [])
         for col in spec.columns:
@@ -68,9 +72,20 @@ def render_markdown(result: TableResult, command: str) -> str:
             eva, rmse = spec.paper[(row.key, col.key)]
             cells += [_metric(ours, "eva", 3), f"{eva:.3f}", _metric(ours, "rmse_deg", 2), f"{rmse:.2f}°"]
         lines.append("| " + " | ".join(cells) + " |")
-    missing = [f"{r} / {c}" for (r, c), cell in result.cells.items() if not cell.runs and not cell.unavailable]
+    missing = [f"{r} / {c}" for (r, c), cell in result.cells.items() if cell_status(cell) == MISSING]
     if missing:
         lines += ["", f"Missing cells (no finished run): {', '.join(missing)}."]
+    return lines
+
+
+def title(result: TableResult) -> str:
+    """``Table N: <the paper's title>``."""
+    return f"Table {result.spec.name.removeprefix('table')}: {result.spec.title}"
+
+
+def render_markdown(result: TableResult, command: str) -> str:
+    """The table under its title and the header that says what produced it."""
+    lines = [f"# {title(result)}", "", *header_lines(result, command), "", *table_lines(result)]
     return "\n".join(lines) + "\n"
 
 
@@ -86,7 +101,7 @@ def write_table(result: TableResult, results_dir: Path, command: str) -> tuple[P
             ["table", "row", "column", "metric", "ours_mean", "ours_std", "n_seeds", "paper", "status", "run_ids"]
         )
         for (row, col), cell in result.cells.items():
-            status = "unavailable: " + cell.unavailable if cell.unavailable else ("ok" if cell.runs else MISSING)
+            status = cell_status(cell)
             for metric, paper in zip(("eva", "rmse_deg"), result.spec.paper[(row, col)]):
                 mean, std = cell.mean(metric), cell.std(metric)
                 writer.writerow(

@@ -40,10 +40,10 @@ class TableSpec:
         return [(r.key, c.key) for r in self.rows for c in self.columns]
 
 
-def compose_train(overrides: Sequence[str] = ()) -> DictConfig:
-    """The train config (without Hydra's own node) as Hydra composes it from ``conf/`` with these overrides."""
+def compose_train(overrides: Sequence[str] = (), with_hydra: bool = False) -> DictConfig:
+    """The train config as Hydra composes it from ``conf/`` with these overrides; Hydra's own node only if asked."""
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-        return compose("train", overrides=list(overrides))
+        return compose("train", overrides=list(overrides), return_hydra_config=with_hydra)
 
 
 @functools.cache

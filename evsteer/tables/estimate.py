@@ -1,0 +1,141 @@
+"""Estimate a table sweep before it starts: which jobs of its grid still have to train, and for how long.
+
+The jobs are those Hydra's basic sweeper makes of the table's ``hydra.sweeper.params`` and the command line. A job
+needs no training where the store has a finished, tested run with its config hash (the sweep then adopts that run,
+see ``evsteer.training.tracking.finished_run``; here the effective init is not compared, so a cell that fell back
+to random init counts as done even if ImageNet weights have turned up since, and a cell that will be recorded as
+unavailable counts as a run). A run's time is the mean duration of the finished, tested runs of the same model and
+preset in the store, else the measured cpu-preset time below.
+"""
+
+from __future__ import annotations
+
+import statistics
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+from hydra.core.hydra_config import HydraConfig
+from hydra.core.override_parser.overrides_parser import OverridesParser
+from mlflow.tracking import MlflowClient
+from omegaconf import open_dict
+
+from evsteer.tables.spec import compose_train
+from evsteer.training.tracking import run_tags
+
+TESTED = "test/rmse_deg"  # a run with this metric was trained and tested
+# Seconds per run with the cpu preset on 2 idle cores, from the table times in results/README.md ("Measured
+# times"): Table 1 (five ResNet50 runs a seed) ~80 s a run; Table 2 (three ResNet18 and three ResNet50 runs) leaves
+# ~40 s a ResNet18 run; Table 6 less its two ResNets leaves ~50 s for PilotNet and CNN-LSTM together, split evenly.
+MEASURED_CPU_SECONDS = {"resnet50": 80.0, "resnet18": 40.0, "pilotnet": 25.0, "cnn_lstm": 25.0}
+
+
+def sweep_jobs(args: Sequence[str]) -> list[list[str]]:
+    """The task overrides of each job of the multirun ``evsteer-train ARGS`` starts: the config's sweeper params,
+    replaced or extended by the command line's non-Hydra overrides, as the basic sweeper combines them."""
+    parser = OverridesParser.create()
+    parsed = parser.parse_overrides(list(args))
+    plain = [o.input_line for o in parsed if not o.is_sweep_override()]
+    params = compose_train(plain, with_hydra=True).hydra.sweeper.params
+    task = [o.input_line for o in parsed if not o.key_or_group.startswith("hydra")]
+    return BasicSweeper.split_arguments(parser.parse_overrides([f"{k}={v}" for k, v in params.items()] + task), None)[0]
+
+
+def job_tags(job: Sequence[str]) -> dict[str, str]:
+    """The tags (the config hash among them) the run of a job gets, from the config the job composes."""
+    cfg = compose_train(job, with_hydra=True)
+    HydraConfig.instance().set_config(cfg)  # what ${hydra:...} (the preset's name) resolves from, as in the job
+    with open_dict(cfg):
+        del cfg["hydra"]
+    return run_tags(cfg)
+
+
+def format_duration(seconds: float) -> str:
+    """``42 s``, ``3.5 min`` or ``1.2 h``."""
+    if seconds < 90:
+        return f"{seconds:.0f} s"
+    return f"{seconds / 60:.1f} min" if seconds < 5400 else f"{seconds / 3600:.1f} h"
+
+
+@dataclass
+class Estimate:
+    """The jobs of a sweep, those still to train per (model, preset), and the time per run of each."""
+
+    jobs: int
+    to_train: Counter[tuple[str, str]]
+    per_run: dict[tuple[str, str], tuple[float | None, str]]  # seconds (None: unknown) and where they come from
+
+    @property
+    def seconds(self) -> float:
+        """The time of the runs to train whose time per run is known."""
+        return sum(n * (self.per_run[key][0] or 0.0) for key, n in self.to_train.items())
+
+    def duration(self) -> str:
+        """About how long the runs to train take: ``about 3.5 min``, ``nothing to train``, ``unknown``."""
+        if not self.to_train:
+            return "nothing to train"
+        if all(self.per_run[key][0] is None for key in self.to_train):
+            return "unknown"
+        partly = any(self.per_run[key][0] is None for key in self.to_train)
+        return f"about {format_duration(self.seconds)}" + (" and more" if partly else "")
+
+    def describe(self) -> str:
+        """One line: how many runs, how many to train, and about how long each and all take."""
+        n = sum(self.to_train.values())
+        line = (
+            f"{self.jobs} runs in the grid, {n} to train, {self.jobs - n} already finished (a run of the same config)"
+        )
+        if n == 0:
+            return line + ": nothing to train"
+        times = []
+        for (model, preset), count in self.to_train.items():
+            seconds, why = self.per_run[(model, preset)]
+            each = "time unknown" if seconds is None else f"{format_duration(seconds)} each"
+            times.append(f"{count} x {model}, {each} ({why})")
+        return (
+            f"{line}; {self.duration()}, one run after another, not counting data generation or sample caches: "
+            + "; ".join(times)
+        )
+
+
+def run_seconds(client: MlflowClient, experiments: list[str], model: str, preset: str) -> tuple[float | None, str]:
+    """The time of one run of ``model`` with ``preset``, and where that number comes from."""
+    runs = (
+        client.search_runs(
+            experiments,
+            filter_string=f"tags.model = '{model}' and tags.preset = '{preset}' and attributes.status = 'FINISHED'",
+            max_results=1000,
+        )
+        if experiments
+        else []
+    )
+    durations = [(r.info.end_time - r.info.start_time) / 1000 for r in runs if TESTED in r.data.metrics]
+    if durations:
+        return statistics.mean(durations), f"mean of {len(durations)} finished {model} {preset} runs in the store"
+    if preset == "cpu" and model in MEASURED_CPU_SECONDS:
+        return MEASURED_CPU_SECONDS[model], "measured cpu-preset time, results/README.md"
+    return None, f"no finished {model} {preset} run in the store"
+
+
+def trained(client: MlflowClient, experiments: list[str], config_hash: str) -> bool:
+    """Whether the store has a finished, tested run with this config hash (which names the dataset, and so the
+    experiment)."""
+    runs = client.search_runs(
+        experiments, filter_string=f"tags.config_hash = '{config_hash}' and attributes.status = 'FINISHED'"
+    )
+    return any(TESTED in r.data.metrics and not r.data.tags.get("unavailable") for r in runs)
+
+
+def estimate(tracking_uri: str, args: Sequence[str]) -> Estimate:
+    """The estimate of the multirun ``evsteer-train ARGS`` whose runs go to this store."""
+    client = MlflowClient(tracking_uri=tracking_uri)
+    experiments = [e.experiment_id for e in client.search_experiments()]
+    jobs = sweep_jobs(args)
+    to_train: Counter[tuple[str, str]] = Counter()
+    for job in jobs:
+        tags = job_tags(job)
+        if not experiments or not trained(client, experiments, tags["config_hash"]):
+            to_train[(tags["model"], tags["preset"])] += 1
+    per_run = {key: run_seconds(client, experiments, *key) for key in to_train}
+    return Estimate(len(jobs), to_train, per_run)
