@@ -8,6 +8,7 @@ import json
 import multiprocessing
 import os
 import secrets
+import sys
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from contextlib import contextmanager
@@ -18,6 +19,7 @@ from tqdm import tqdm
 
 SENSOR_HEIGHT = 260  # DAVIS346: pixel rows ...
 SENSOR_WIDTH = 346  # ... and columns, for APS frames and DVS events alike
+LOG_BAR_INTERVAL_S = 30.0  # tqdm's mininterval where stderr is no terminal (a log file): a bar line at most this often
 
 Job = TypeVar("Job")
 Result = TypeVar("Result")
@@ -45,7 +47,8 @@ def parallel_map(
     come in the order of ``jobs``; the first failure cancels the jobs not yet started and is raised.
     """
     n_jobs = min(resolve_n_jobs(n_jobs), max(len(jobs), 1))
-    with tqdm(total=len(jobs), desc=desc, unit=unit) as bar:
+    interval = 0.1 if sys.stderr.isatty() else LOG_BAR_INTERVAL_S  # 0.1: tqdm's default
+    with tqdm(total=len(jobs), desc=desc, unit=unit, mininterval=interval) as bar:
         if n_jobs == 1:
             results = []
             for job in jobs:

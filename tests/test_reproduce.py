@@ -63,6 +63,8 @@ def test_smoke_table_goes_beside_a_fuller_committed_one_then_resumes_and_replace
     out = first.stdout
     assert "table1 estimate: 2 runs in the grid, 2 to train, 0 already finished" in out
     assert "2 x resnet50, time unknown (no finished resnet50 smoke run in the store)" in out
+    warning = "evsteer-reproduce: WARNING: no ImageNet weights for resnet50 ("  # once, before the sweep
+    assert first.stderr.count(warning) == 1 and "init.weights_path=" in first.stderr
     assert ((results / "table1.md").read_bytes(), (results / "table1.csv").read_bytes()) == committed
     assert "has 3 seeds and 5 finished cells, this table 1 seed and 2 finished cells: kept it" in out
     assert "10 ms, EVA: new " in out and "kept 0.100 ± 0.200 (3 seeds): " in out and "--force" in out

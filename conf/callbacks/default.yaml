@@ -8,6 +8,7 @@ model_checkpoint:
   mode: min
   save_top_k: 1
   save_last: true
+  verbose: true               # one line per epoch: the validation RMSE against the best so far
 early_stopping:
   _target_: pytorch_lightning.callbacks.EarlyStopping
   monitor: val/rmse_deg

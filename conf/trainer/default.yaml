@@ -9,5 +9,5 @@ limit_test_batches: 1.0
 deterministic: true
 log_every_n_steps: 50
 num_sanity_val_steps: 0
-enable_progress_bar: true
+enable_progress_bar: true   # on a terminal; not in a log file (no tty), where ModelCheckpoint logs a line per epoch
 enable_model_summary: false

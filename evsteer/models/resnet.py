@@ -20,7 +20,31 @@ ARCHS = {"resnet18": "ResNet18_Weights", "resnet50": "ResNet50_Weights"}
 
 
 class ImageNetWeightsError(RuntimeError):
-    """ImageNet weights were asked for but cannot be obtained; the message says how to provide them."""
+    """ImageNet weights were asked for but cannot be obtained: ``problem`` says why, ``remedy`` how to provide them."""
+
+    def __init__(self, arch: str, problem: str, remedy: str) -> None:
+        super().__init__(f"no ImageNet weights for {arch} ({problem}). {remedy}; or train with init=random")
+        self.arch, self.problem, self.remedy = arch, problem, remedy
+
+    def fallback_warning(self) -> str:
+        """The one line a run prints when it trains from random init instead: what fell back, and the way out."""
+        return (
+            f"no ImageNet weights for {self.arch} ({self.problem}): init=imagenet trains from RANDOM init instead "
+            f"(init.fallback=random). {self.remedy}"
+        )
+
+
+def _one_line(exc: Exception) -> str:
+    return " ".join(f"{type(exc).__name__}: {exc}".split())
+
+
+def _remedy(url: str) -> str:
+    name = Path(url).name
+    cache = Path(torch.hub.get_dir()) / "checkpoints"
+    return (
+        f"To use them, pass init.weights_path=/path/{name}, or put {name} (from {url}) in {cache} (torchvision's "
+        f"cache, $TORCH_HOME/hub/checkpoints)"
+    )
 
 
 def load_imagenet_state_dict(
@@ -30,28 +54,23 @@ def load_imagenet_state_dict(
     API (download or the ``$TORCH_HOME`` cache)."""
     if arch not in ARCHS:
         raise ValueError(f"unknown ResNet '{arch}' (choose from {', '.join(ARCHS)})")
+    enum = getattr(torchvision.models, ARCHS[arch])[weights]
+    remedy = _remedy(enum.url)
     if weights_path is not None:
         path = Path(weights_path)
         if not path.is_file():
-            raise ImageNetWeightsError(f"{path}: init.weights_path names no file")
+            raise ImageNetWeightsError(arch, f"{path}: init.weights_path names no file", remedy)
         try:
             state = torch.load(path, map_location="cpu", weights_only=True)
         except Exception as exc:
-            raise ImageNetWeightsError(f"{path}: not a torch state dict ({exc})") from None
+            raise ImageNetWeightsError(arch, f"{path}: not a torch state dict ({_one_line(exc)})", remedy) from None
         if not isinstance(state, dict) or "conv1.weight" not in state:
-            raise ImageNetWeightsError(f"{path}: not a torchvision {arch} state dict (no 'conv1.weight')")
+            raise ImageNetWeightsError(arch, f"{path}: not a torchvision {arch} state dict (no 'conv1.weight')", remedy)
         return state
-    enum = getattr(torchvision.models, ARCHS[arch])[weights]
     try:
         return enum.get_state_dict(progress=False)
     except Exception as exc:
-        cache = Path(torch.hub.get_dir()) / "checkpoints" / Path(enum.url).name
-        raise ImageNetWeightsError(
-            f"ImageNet weights for {arch} are unavailable ({type(exc).__name__}: {exc}). Provide them in one of "
-            f"three ways: run where {enum.url} can be downloaded; copy that file to {cache} (the torchvision cache, "
-            f"set by $TORCH_HOME); or pass init.weights_path=/path/to/{Path(enum.url).name}. Or train with "
-            f"init=random."
-        ) from None
+        raise ImageNetWeightsError(arch, f"{enum.url} could not be had: {_one_line(exc)}", remedy) from None
 
 
 def adapt_first_conv(weight: torch.Tensor, in_channels: int) -> torch.Tensor:

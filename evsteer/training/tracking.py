@@ -36,6 +36,7 @@ BOOKKEEPING_KEYS = (
     "trainer.enable_progress_bar",
     "trainer.log_every_n_steps",
     "callbacks.model_checkpoint.dirpath",
+    "callbacks.model_checkpoint.verbose",
     "preparation.cache_dir",
     "preparation.n_jobs",
     "preparation.read_span_s",

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import logging
+import sys
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -97,17 +98,19 @@ class InitWeights:
 
 def init_weights(cfg: DictConfig) -> InitWeights:
     """The weights ``cfg.init`` asks for. Without ImageNet weights a run stops with the message that says how to
-    provide them, unless ``init.fallback=random`` lets it train from random init; a table cell records why."""
+    provide them, unless ``init.fallback=random`` lets it train from random init (and it warns once, in one line,
+    with the way out); a table cell records why."""
     if not cfg.init.pretrained:
         return InitWeights()
     try:
         return InitWeights(load_imagenet_state_dict(cfg.model.net.arch, cfg.init.weights_path, cfg.init.weights))
     except ImageNetWeightsError as exc:
         if cfg.init.get("fallback") == "random":
+            log.warning(exc.fallback_warning())
             return InitWeights(fell_back=True)
         if OmegaConf.select(cfg, "table") is None:
             raise
-        return InitWeights(unavailable=f"ImageNet weights unavailable: {exc}")
+        return InitWeights(unavailable=f"ImageNet weights unavailable: {exc.problem}. {exc.remedy}")
 
 
 def train(cfg: DictConfig) -> dict[str, float]:
@@ -151,7 +154,14 @@ def train(cfg: DictConfig) -> dict[str, float]:
     tracking.ensure_experiment(cfg.logger.tracking_uri, cfg.logger.experiment_name, cfg.logger.artifact_location)
     logger = instantiate(cfg.logger, run_name=tracking.run_name(tags), tags=tags)
     callbacks = [instantiate(c) for c in cfg.callbacks.values()]
-    trainer = instantiate(cfg.trainer, logger=logger, callbacks=callbacks, default_root_dir=str(output_dir))
+    progress = cfg.trainer.enable_progress_bar and sys.stdout.isatty()  # in a log file, bars are escape codes
+    trainer = instantiate(
+        cfg.trainer,
+        logger=logger,
+        callbacks=callbacks,
+        default_root_dir=str(output_dir),
+        enable_progress_bar=progress,
+    )
     client, run_id = logger.experiment, logger.run_id
     try:
         log_inputs(logger, cfg, data, output_dir)

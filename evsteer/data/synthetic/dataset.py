@@ -10,6 +10,7 @@ files (removed by the next run) and no manifest that could vouch for them.
 from __future__ import annotations
 
 import os
+import sys
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from functools import cached_property
@@ -128,9 +129,11 @@ class SyntheticDataset(ManifestDataset):
 
 
 def _make(work: tuple[Path, Job, Condition, int, bool]) -> str:
-    """One recording (and its preview); ``slot`` is the line of its progress bar."""
+    """One recording (and its preview), with a progress bar on line ``slot`` below the dataset's on a terminal only:
+    in a log file nested bars are cursor-movement codes."""
     root, job, condition, slot, preview = work
-    path = generate_recording(root / job.file, condition, job.seconds, job.seed, progress=True, position=slot)
+    progress = sys.stderr.isatty()
+    path = generate_recording(root / job.file, condition, job.seconds, job.seed, progress=progress, position=slot)
     if preview:
         _make_preview(path)
     return job.file

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import os
+import sys
 from collections import deque
 from collections.abc import Mapping
 from pathlib import Path
@@ -16,7 +17,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from evsteer.common import atomic_path
+from evsteer.common import LOG_BAR_INTERVAL_S, atomic_path
 from evsteer.data.ddd17 import EVENT_DTYPE, ClockModel, write_recording
 from evsteer.data.synthetic.aps import ApsSensor, window_weights
 from evsteer.data.synthetic.config import Condition, load_condition
@@ -101,12 +102,13 @@ def generate_recording(
         rngs[5],
         (render_hz_min, render_hz_per_mps, render_hz_max),
         tqdm(
-            total=round(seconds, 1),
-            unit="s",
+            total=int(round(seconds * 1e6)),  # simulated µs, shown in s: whole steps add up to the total exactly
+            unit_scale=1e-6,
             desc=path.name,
             position=position,
             leave=False,
             disable=not progress,
+            mininterval=0.1 if sys.stderr.isatty() else LOG_BAR_INTERVAL_S,
             bar_format=BAR,
         ),
     )
@@ -177,7 +179,7 @@ def _simulate(
                 chunk = np.concatenate(pending) if pending else np.zeros(0, EVENT_DTYPE)
                 chunks.append(chunk[np.argsort(chunk["t"], kind="stable")])
                 pending, chunk_end = [], chunk_end + CHUNK_S * 1e6
-            bar.update(round((t1 - t) * 1e-6, 6))
+            bar.update(t1 - t)
             t = t1
     frames = np.stack(frames) if frames else np.zeros((0, HEIGHT, WIDTH), np.uint16)
     return chunks, frames, np.array(frame_times, np.int64).reshape(-1, 4)

@@ -1,0 +1,116 @@
+"""Every command line of README.md's ```bash blocks runs as printed in a fresh shell: the README's own activation
+line first (for the lines after it), a clean environment (only PATH and HOME), the project root as working
+directory. Heavy commands run in a light form given by the explicit mapping below; a README line the mapping does
+not know fails, and so does a mapping entry the README no longer has, so a README that drifts from the code fails.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+ACTIVATE = "source .venv/bin/activate"
+PATH = "/usr/local/bin:/usr/bin:/bin"  # a fresh login shell's, without the environment's bin folder
+
+# The install itself (minutes, network) is not run: the venv module, the dev extra it names and this checkout's
+# editable install are checked instead.
+INSTALLED = (
+    'python3 -m venv --help >/dev/null && .venv/bin/python -c "import evsteer, pathlib, tomllib; '
+    "project = tomllib.loads(pathlib.Path('pyproject.toml').read_text())['project']; "
+    "assert 'dev' in project['optional-dependencies']; "
+    'assert pathlib.Path(evsteer.__file__).is_relative_to(pathlib.Path.cwd())"'
+)
+CFG = " paths.root_dir={tmp} --cfg job"  # composes the config the command would run, and stops there
+HELP = " --help >/dev/null"
+TABLE = "command -v evsteer-reproduce >/dev/null && evsteer-train"  # a table's sweep: its config, composed
+TOOLS = "evsteer-inspect evsteer-synth evsteer-prepare evsteer-train evsteer-reproduce evsteer-table pytest mlflow ruff"
+
+# README command (its comment stripped) -> what is appended to make it light ...
+APPEND = {
+    "evsteer-train model=resnet18 modality=diff subset=night": CFG,
+    "evsteer-train init=imagenet init.weights_path=/path/resnet50-0676ba61.pth": CFG,
+    "mlflow ui --backend-store-uri sqlite:///$PWD/mlflow.db": HELP,
+    'python -m pytest -m "not slow" -q': " -p no:cacheprovider --collect-only tests/test_common.py",
+    **{
+        f"python benchmarks/{name}.py": HELP for name in ("bench_decode", "bench_synth", "bench_prepare", "bench_train")
+    },
+}
+# ... or the command run in its place; {tmp} is a fresh folder.
+REPLACE = {
+    'python3 -m venv .venv && .venv/bin/pip install -e ".[dev]"': INSTALLED,
+    ACTIVATE: f"command -v {TOOLS} | grep -c ^$PWD/.venv/bin/ | grep -qx {len(TOOLS.split())}",
+    # --cfg cannot be combined with -m: one job of the sweep is composed
+    "evsteer-train -m modality.window_ms=10,25,50 model=resnet18,resnet50": "evsteer-train modality.window_ms=25 "
+    "model=resnet50" + CFG,
+    "evsteer-reproduce table1": f"{TABLE} table=table1{CFG}",
+    "evsteer-reproduce table3 seeds=3": f"{TABLE} table=table3 seed=2{CFG}",
+    # the SLURM launcher is a plugin installed apart (README, Scaling out): the rest of the config is composed
+    "evsteer-reproduce table2 dataset=ddd17 preset=paper preparation=paper hydra/launcher=submitit_slurm": f"{TABLE} "
+    f"table=table2 dataset=ddd17 preset=paper preparation=paper{CFG}",
+    "evsteer-reproduce all": "command -v evsteer-reproduce",  # the tables one by one: each has its line above
+    "evsteer-table table1 [--sweep ID] [--force]": "evsteer-table" + HELP,
+    "ruff format . && ruff check .": "ruff format --check tests/test_readme.py && ruff check tests/test_readme.py",
+}
+LIGHT = {**{command: command + suffix for command, suffix in APPEND.items()}, **REPLACE}
+
+
+def readme_commands() -> list[tuple[str, bool]]:
+    """Each command line of the README's bash blocks, without its comment, and whether it runs with the environment
+    active (the activation line and those after it)."""
+    blocks = re.findall(r"^```bash\n(.*?)^```", (ROOT / "README.md").read_text(), re.S | re.M)
+    lines = [re.split(r"\s+# ", line, maxsplit=1)[0].strip() for block in blocks for line in block.splitlines()]
+    commands = [line for line in lines if line and not line.startswith("#")]
+    active = commands.index(ACTIVATE) if ACTIVATE in commands else len(commands)
+    return [(command, i >= active) for i, command in enumerate(commands)]
+
+
+COMMANDS = readme_commands()
+
+
+def fresh_shell(command: str, active: bool, tmp: Path) -> subprocess.CompletedProcess:
+    script = f"{ACTIVATE} && {command}" if active else command
+    return subprocess.run(
+        ["bash", "-c", script.replace("{tmp}", str(tmp))],
+        cwd=ROOT,
+        env={"PATH": PATH, "HOME": os.environ["HOME"]},
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+
+
+@pytest.fixture(scope="module")
+def results(tmp_path_factory) -> dict[str, subprocess.CompletedProcess]:
+    """The light form of every known README command, run in parallel (each starts Python and its imports)."""
+    known = list(dict.fromkeys((command, active) for command, active in COMMANDS if command in LIGHT))
+    folders = [tmp_path_factory.mktemp("readme") for _ in known]
+    with ThreadPoolExecutor(max_workers=max(2, os.cpu_count() or 1)) as pool:
+        runs = pool.map(lambda job: fresh_shell(LIGHT[job[0][0]], job[0][1], job[1]), zip(known, folders))
+        return {command: run for (command, _), run in zip(known, runs)}
+
+
+def test_the_readme_activates_the_environment_before_any_evsteer_command():
+    assert COMMANDS and ACTIVATE in dict(COMMANDS)
+    assert all(active for command, active in COMMANDS if command.split()[0].startswith("evsteer-"))
+
+
+def test_every_mapping_entry_is_a_readme_command():
+    assert set(LIGHT) - {command for command, _ in COMMANDS} == set()
+
+
+@pytest.mark.parametrize("command", [command for command, _ in COMMANDS])
+def test_readme_command_runs_in_a_fresh_shell(command, results):
+    assert command in LIGHT, f"README command {command!r} has no light form in tests/test_readme.py: add one"
+    run = results[command]
+    assert run.returncode == 0, f"{command!r} ran as {LIGHT[command]!r}: exit {run.returncode}\n{run.stderr[-2000:]}"
+
+
+def test_a_command_without_the_activation_is_not_found(tmp_path):
+    run = fresh_shell("evsteer-table --help", active=False, tmp=tmp_path)
+    assert run.returncode == 127 and "command not found" in run.stderr
