@@ -17,13 +17,11 @@ import warnings
 
 import pytorch_lightning as pl
 import torch
-from hydra import compose, initialize_config_dir
-from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
 from torch.utils.data import DataLoader, Dataset
 
 from evsteer.data.prepare import prepare
-from evsteer.paths import CONF_DIR
+from evsteer.tables.spec import compose_job
 from evsteer.training.datamodule import SteeringDataModule
 from evsteer.training.module import SteeringRegressor
 
@@ -31,10 +29,7 @@ MODELS = {"resnet18": "events", "resnet50": "events", "pilotnet": "grayscale", "
 
 
 def compose_cfg(overrides: list[str]):
-    with initialize_config_dir(str(CONF_DIR), version_base="1.3"):
-        cfg = compose("train", overrides=["preset=cpu", *overrides], return_hydra_config=True)
-    HydraConfig.instance().set_config(cfg)  # the config names its preset from Hydra's choices
-    return cfg
+    return compose_job(["preset=cpu", *overrides])
 
 
 class FixedBatches(Dataset):

@@ -9,9 +9,9 @@ from pathlib import Path
 
 import pytest
 import torchvision
-from config_helpers import compose_train
 
 from evsteer.models.resnet import ImageNetWeightsError
+from evsteer.tables.spec import compose_job as compose_train
 from evsteer.training.train import init_weights
 
 

@@ -4,11 +4,11 @@ import subprocess
 import sys
 
 import pytest
-from config_helpers import compose_train
 from hydra.errors import ConfigCompositionException
 from omegaconf import OmegaConf
 
 from evsteer.paths import CONF_DIR
+from evsteer.tables.spec import compose_job as compose_train
 from evsteer.training.tracking import config_hash, run_name, run_tags
 from evsteer.training.train import ConfigError, check_config
 

@@ -7,9 +7,9 @@ from pathlib import Path
 
 import pytest
 import yaml
-from config_helpers import compose_train
 from mlflow.tracking import MlflowClient
 
+from evsteer.tables.spec import compose_job as compose_train
 from evsteer.training.tracking import CreateExperiment
 from evsteer.training.train import train
 

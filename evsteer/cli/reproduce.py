@@ -28,7 +28,7 @@ from hydra.errors import HydraException
 
 from evsteer.cli.table import build_table
 from evsteer.models.resnet import ImageNetWeightsError, load_imagenet_state_dict
-from evsteer.tables.estimate import estimate, format_duration, sweep_jobs
+from evsteer.tables.estimate import estimate, format_duration
 from evsteer.tables.render import table_lines, title
 from evsteer.tables.spec import compose_train, table_names
 
@@ -84,17 +84,11 @@ def store_and_results(table: str, overrides: list[str]) -> tuple[str, Path, Path
     return cfg.logger.tracking_uri, Path(cfg.paths.results_dir), Path(cfg.paths.root_dir)
 
 
-def weights_warnings(args: list[str]) -> list[str]:
-    """One line per ResNet whose ImageNet weights the sweep's fallback jobs lack, printed once before the sweep
-    (each affected run says it again). Jobs that differ only in their seed are composed once."""
-    jobs = {tuple(o for o in job if not o.startswith("seed=")) for job in sweep_jobs(args)}
-    wanted: dict[str, str | None] = {}
-    for job in sorted(jobs):
-        cfg = compose_train(list(job))
-        if cfg.init.pretrained and cfg.init.get("fallback") == "random":
-            wanted.setdefault(cfg.model.net.arch, cfg.init.weights_path)
+def weights_warnings(fallback_weights: dict[str, str | None]) -> list[str]:
+    """One line per ResNet whose ImageNet weights the sweep's fallback jobs lack (``Estimate.fallback_weights``),
+    printed once before the sweep (each affected run says it again)."""
     lines = []
-    for arch, path in sorted(wanted.items()):
+    for arch, path in sorted(fallback_weights.items()):
         try:
             load_imagenet_state_dict(arch, path)
         except ImageNetWeightsError as exc:
@@ -116,7 +110,7 @@ def reproduce(table: str, overrides: list[str], command: str, force: bool) -> in
     ]
     guess = estimate(uri, args)
     print(f"evsteer-reproduce: {table} estimate: {guess.describe()}", flush=True)
-    for line in weights_warnings(args):
+    for line in weights_warnings(guess.fallback_weights):
         print(line, file=sys.stderr, flush=True)
     print(f"evsteer-reproduce: sweep {sweep_id}: evsteer-train {shlex.join(args)}", flush=True)
     env = {**os.environ, "EVSTEER_COMMAND": command}

@@ -10,18 +10,16 @@ preset in the store, else the measured cpu-preset time below.
 
 from __future__ import annotations
 
+import itertools
 import statistics
 from collections import Counter
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
-from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
-from hydra.core.hydra_config import HydraConfig
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from mlflow.tracking import MlflowClient
-from omegaconf import open_dict
 
-from evsteer.tables.spec import compose_train
+from evsteer.tables.spec import compose_job, compose_train
 from evsteer.training.tracking import run_tags
 
 TESTED = "test/rmse_deg"  # a run with this metric was trained and tested
@@ -39,16 +37,17 @@ def sweep_jobs(args: Sequence[str]) -> list[list[str]]:
     plain = [o.input_line for o in parsed if not o.is_sweep_override()]
     params = compose_train(plain, with_hydra=True).hydra.sweeper.params
     task = [o.input_line for o in parsed if not o.key_or_group.startswith("hydra")]
-    return BasicSweeper.split_arguments(parser.parse_overrides([f"{k}={v}" for k, v in params.items()] + task), None)[0]
+    choices: dict[str, list[str]] = {}  # a later override of a key replaces an earlier one
+    for o in parser.parse_overrides([f"{k}={v}" for k, v in params.items()] + task):
+        key = o.get_key_element()
+        values = o.sweep_string_iterator() if o.is_sweep_override() else [o.get_value_element_as_str()]
+        choices[key] = [f"{key}={v}" for v in values]
+    return [list(job) for job in itertools.product(*choices.values())]
 
 
 def job_tags(job: Sequence[str]) -> dict[str, str]:
     """The tags (the config hash among them) the run of a job gets, from the config the job composes."""
-    cfg = compose_train(job, with_hydra=True)
-    HydraConfig.instance().set_config(cfg)  # what ${hydra:...} (the preset's name) resolves from, as in the job
-    with open_dict(cfg):
-        del cfg["hydra"]
-    return run_tags(cfg)
+    return run_tags(compose_job(job))
 
 
 def format_duration(seconds: float) -> str:
@@ -65,6 +64,8 @@ class Estimate:
     jobs: int
     to_train: Counter[tuple[str, str]]
     per_run: dict[tuple[str, str], tuple[float | None, str]]  # seconds (None: unknown) and where they come from
+    fallback_weights: dict[str, str | None] = field(default_factory=dict)  # arch -> init.weights_path, of the jobs
+    # that ask for ImageNet weights with init.fallback=random
 
     @property
     def seconds(self) -> float:
@@ -133,9 +134,13 @@ def estimate(tracking_uri: str, args: Sequence[str]) -> Estimate:
     experiments = [e.experiment_id for e in client.search_experiments()]
     jobs = sweep_jobs(args)
     to_train: Counter[tuple[str, str]] = Counter()
+    fallback_weights: dict[str, str | None] = {}
     for job in jobs:
-        tags = job_tags(job)
+        cfg = compose_job(job)
+        tags = run_tags(cfg)
         if not experiments or not trained(client, experiments, tags["config_hash"]):
             to_train[(tags["model"], tags["preset"])] += 1
+        if cfg.init.pretrained and cfg.init.get("fallback") == "random":
+            fallback_weights.setdefault(cfg.model.net.arch, cfg.init.weights_path)
     per_run = {key: run_seconds(client, experiments, *key) for key in to_train}
-    return Estimate(len(jobs), to_train, per_run)
+    return Estimate(len(jobs), to_train, per_run, fallback_weights)

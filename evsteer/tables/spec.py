@@ -13,7 +13,8 @@ from dataclasses import dataclass
 
 from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
-from omegaconf import DictConfig
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig, open_dict
 
 from evsteer.paths import CONF_DIR
 
@@ -44,6 +45,16 @@ def compose_train(overrides: Sequence[str] = (), with_hydra: bool = False) -> Di
     """The train config as Hydra composes it from ``conf/`` with these overrides; Hydra's own node only if asked."""
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
         return compose("train", overrides=list(overrides), return_hydra_config=with_hydra)
+
+
+def compose_job(overrides: Sequence[str] = ()) -> DictConfig:
+    """The train config as one job of these overrides receives it: Hydra's node set aside in HydraConfig, where
+    ``${hydra:...}`` (the preset's name) resolves from, and dropped from the config."""
+    cfg = compose_train(overrides, with_hydra=True)
+    HydraConfig.instance().set_config(cfg)
+    with open_dict(cfg):
+        del cfg["hydra"]
+    return cfg
 
 
 @functools.cache
