@@ -18,10 +18,11 @@ from evsteer.data.synthetic.vehicle import DriverParams, body_pitch, drive
 FULL_SCALE = 1023 << 6  # 10-bit code left-aligned in uint16
 
 
-def record(tmp_path_factory, condition, seconds=1.5, seed=1, **kwargs):
-    """Generate and decode a recording: (events, frame times, frames, {signal: (t, v)})."""
+def record(tmp_path_factory, condition, seconds=1.5, seed=1, traffic=False, **kwargs):
+    """Generate and decode a recording (without other vehicles unless ``traffic``, so that only our car's motion
+    moves the scene): (events, frame times, frames, {signal: (t, v)})."""
     path = tmp_path_factory.mktemp("rec") / "rec.hdf5"
-    generate_recording(path, condition, seconds, seed, **kwargs)
+    generate_recording(path, condition, seconds, seed, traffic=traffic, **kwargs)
     with Recording(path) as rec:
         events = rec.events()
         times, frames = rec.frames()
@@ -111,8 +112,10 @@ def test_day_sun_saturates_frames_while_events_keep_edges(tmp_path_factory):
 
 
 def test_motion_blur_grows_with_speed(tmp_path_factory):
+    dusk = {"base": "evening", "light": {"ambient": 0.05}}  # exposure still capped, the asphalt above the noise
+
     def sharpness(speed):
-        frames = record(tmp_path_factory, "evening", 1.5, speed_kmh=speed, scenes=["rural"])[2]
+        frames = record(tmp_path_factory, dusk, 1.5, speed_kmh=speed, scenes=["rural"])[2]
         lane = frames[5:, 200:260, 140:206].astype(np.float64)  # asphalt just ahead, between the lane lines
         binned = lane.reshape(len(lane), 15, 4, 33, 2).mean((2, 4))  # averages the pixel noise down
         return np.abs(np.diff(binned, axis=1)).mean()  # forward motion smears the texture along the rows
@@ -185,7 +188,7 @@ def test_condition_lookup_leaves_a_running_hydra_alone(tmp_path):
 @pytest.fixture(scope="module")
 def long_drive():
     rng = np.random.default_rng(3)
-    road = make_road(2500, ["rural"], rng)
+    road = make_road(3000, ["urban"], rng)
     return road, drive(road, 120.0, rng)
 
 
@@ -197,8 +200,30 @@ def test_steering_follows_road_curvature(long_drive):
     expected = np.degrees(np.arctan(params.wheelbase * ahead)) * params.steering_ratio
     assert np.corrcoef(steer, expected)[0, 1] > 0.9
     assert steer[ahead > 1 / 400].mean() > 5 and steer[ahead < -1 / 400].mean() < -5  # left +, right -
-    straight = np.abs(road.k[road.index(traj.station - 30 + np.arange(0, 90, 5)[:, None])]).max(0) < 1e-6
+    straight = np.abs(road.k[road.index(traj.station - 20 + np.arange(0, 60, 5)[:, None])]).max(0) < 1e-6
     assert straight.any() and np.abs(steer[straight]).max() < 5
+
+
+def test_rural_steering_varies_all_the_time():
+    """Rural roads bend continuously (radii 50-400 m): the steering is off centre most of the time, not only at
+    a few junctions."""
+    rng = np.random.default_rng(4)
+    road = make_road(2500, ["rural"], rng)
+    steer = drive(road, 100.0, rng).steering_wheel_deg
+    assert (np.abs(steer) > 5).mean() > 0.5
+    assert steer.std() > 10
+    per_10s = np.abs(steer[:10000]).reshape(10, 1000).max(1)
+    assert (per_10s > 5).all()  # every 10 s of the drive has a bend
+
+
+def test_highway_changes_lanes():
+    rng = np.random.default_rng(6)
+    road = make_road(5000, ["highway"], rng)
+    traj = drive(road, 120.0, rng)
+    i = road.index(traj.station)
+    left_of_centre = (traj.y - road.y[i]) * np.cos(road.theta[i]) - (traj.x - road.x[i]) * np.sin(road.theta[i])
+    assert left_of_centre.min() < -1.2 and left_of_centre.max() > 1.2  # both lanes driven
+    assert np.abs(np.diff(np.sign(left_of_centre))).sum() >= 2  # the dashed centre line crossed
 
 
 def test_urban_drive_stops_fully():
@@ -237,16 +262,15 @@ def test_pitch_shifts_the_image_by_whole_and_fractional_rows():
 
 
 def test_pitching_camera_makes_events_on_the_lane_markings(tmp_path_factory):
-    shaken, _, _, _ = record(tmp_path_factory, "day", 1.5, seed=2, speed_kmh=60, scenes=["highway"])
-    still, _, _, _ = record(
-        tmp_path_factory,
-        {"base": "day", "scene": {"pitch_std_deg": 0.0}},
-        1.5,
-        seed=2,
-        speed_kmh=60,
-        scenes=["highway"],
-    )
-    assert len(shaken) > 1.05 * len(still)
+    """On flat asphalt (no texture) only the markings and borders can make road events; pitching makes them."""
+    drive_on = {"speed_kmh": 60, "scenes": ["highway"], "texture": 0.0}
+    shaken, _, _, _ = record(tmp_path_factory, "day", 1.5, seed=2, **drive_on)
+    still, _, _, _ = record(tmp_path_factory, {"base": "day", "scene": {"pitch_std_deg": 0.0}}, 1.5, seed=2, **drive_on)
+
+    def on_the_road(events):  # the lower middle of the image, where only the road and its markings are
+        return ((events["y"] >= 180) & (events["x"] >= 80) & (events["x"] < 266)).sum()
+
+    assert on_the_road(shaken) > 2 * on_the_road(still)
 
 
 def test_exposure_window_average_is_exact_for_linear_irradiance():

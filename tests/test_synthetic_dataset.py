@@ -47,8 +47,8 @@ def test_dataset_is_generated_with_manifest_then_reused(tmp_path, monkeypatch):
     assert manifest == root / "manifest.csv"
     entries = dataset.entries()
     assert [e.subset for e in entries] == ["day", "night"]
-    assert [e.seed for e in entries] == [4000, 4001] and all(e.duration_s == 0.5 for e in entries)
-    assert {e.config_hash for e in entries} == {dataset.config_hash()}
+    assert [e.seed for e in entries] == [4000, 4300] and all(e.duration_s == 0.5 for e in entries)
+    assert [e.config_hash for e in entries] == [dataset.subset_hash("day"), dataset.subset_hash("night")]
     assert recordings(root) == sorted(e.file.name for e in entries)
     before = {p.name: p.stat().st_mtime_ns for p in root.iterdir()}
 
@@ -71,14 +71,40 @@ def test_changed_config_regenerates(tmp_path):
     assert (root / new[0].file.name).read_bytes() != old_bytes
 
 
+def test_a_subset_is_made_on_its_own_and_a_changed_condition_remakes_only_its_subset(tmp_path, monkeypatch):
+    root = tmp_path / "data"
+    tiny(root).manifest_path(["night"])
+    assert [e.subset for e in read_manifest(root / "manifest.csv")] == ["night"]
+    assert tiny(root).is_complete(["night"]) and not tiny(root).is_complete()
+    tiny(root).manifest_path()  # day added, night kept
+    night = root / tiny(root).plan(["night"])[0].file
+    kept = night.stat().st_mtime_ns
+    brighter = tiny(root, extra=["dataset.conditions.day.light.ambient=1.5"])
+    assert brighter.is_complete(["night"]) and not brighter.is_complete(["day"])
+    brighter.manifest_path(["day"])
+    assert night.stat().st_mtime_ns == kept and brighter.is_complete()
+    with pytest.raises(ValueError, match=r"dataset\.sizes\.tiny: no subset 'evening' \(it makes day, night\)"):
+        brighter.manifest_path(["evening"])
+
+
+def test_larger_size_of_a_subset_holds_the_smaller_ones_recordings(tmp_path):
+    small = tiny(tmp_path).plan(["night"])
+    large = instantiate(
+        compose_config(
+            "synth",
+            [*tiny_overrides(tmp_path), "dataset.sizes.tiny.recordings_per_subset=3"],
+        ).dataset
+    ).plan(["night"])
+    assert large[: len(small)] == small and len(large) == 3
+
+
 def test_command_line_condition_override_reaches_the_condition_and_the_hash(tmp_path):
     base = tiny(tmp_path)
     brighter = tiny(tmp_path, extra=["dataset.conditions.night.light.headlights=0.05"])
     assert base.conditions["night"].light.headlights == load_condition("night").light.headlights != 0.05
     assert brighter.conditions["night"].light.headlights == 0.05
-    assert brighter.config_hash() != base.config_hash()
-    unused = tiny(tmp_path, extra=["dataset.conditions.evening.light.headlights=0.05"])  # not in the tiny size
-    assert unused.config_hash() == base.config_hash()
+    assert brighter.subset_hash("night") != base.subset_hash("night")
+    assert brighter.subset_hash("day") == base.subset_hash("day")  # the day recordings stay valid
     swapped = tiny(tmp_path, extra=["synth/condition@dataset.conditions.night=evening"])
     assert swapped.conditions["night"] == load_condition("evening")
 
@@ -197,7 +223,7 @@ def test_cli_config_writes_where_the_training_config_reads(size):
     assert synth.dataset.root == train.dataset.root == str(PROJECT_ROOT / "data" / "synthetic" / size)
     assert synth.dataset.manifest == train.dataset.manifest
     made, read = instantiate(synth.dataset), instantiate(train.dataset)
-    assert made.manifest == read.manifest and made.config_hash() == read.config_hash()
+    assert made.manifest == read.manifest and made.subset_hash("day_sun") == read.subset_hash("day_sun")
     assert synth.dataset.n_jobs == 2 and synth.preview is False
 
 

@@ -136,13 +136,13 @@ class ManifestDataset:
         self.name, self.manifest, self.root = name, Path(manifest), None if root is None else Path(root)
         self.rotate180 = rotate180
 
-    def manifest_path(self) -> Path:
-        """The manifest file (a subclass may make the dataset first)."""
+    def manifest_path(self, subsets: Sequence[str] | None = None) -> Path:
+        """The manifest file (a subclass may first make the recordings of ``subsets``, default all)."""
         return self.manifest
 
-    def entries(self) -> list[ManifestEntry]:
+    def entries(self, subsets: Sequence[str] | None = None) -> list[ManifestEntry]:
         """The manifest's entries, each with its rotation decided (the dataset's where the manifest leaves it)."""
         return [
             e if e.rotate180 is not None else replace(e, rotate180=self.rotate180)
-            for e in read_manifest(self.manifest_path())
+            for e in read_manifest(self.manifest_path(subsets))
         ]

@@ -11,7 +11,7 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
 from evsteer.data.cache import ensure_caches
-from evsteer.data.manifest import select_subset
+from evsteer.data.manifest import ALL, select_subset
 from evsteer.data.protocol import assemble
 from evsteer.data.representations import Representation
 from evsteer.data.samples import PreparedData
@@ -40,8 +40,9 @@ def prepare(dataset: DictConfig, subset: str, modality: DictConfig, preparation:
     spec = recording_spec(prep, representation.cache_kind, representation.window_us)
     rules = protocol(prep)
     source = component(dataset)
-    manifest = source.manifest_path()
-    chosen = select_subset(source.entries(), subset, source=manifest)
+    subsets = None if subset == ALL else [subset]
+    manifest = source.manifest_path(subsets)
+    chosen = select_subset(source.entries(subsets), subset, source=manifest)
     files = [Path(e.file) for e in chosen]
     cache_dir = Path(prep["cache_dir"])
     rotations = [bool(e.rotate180) for e in chosen]

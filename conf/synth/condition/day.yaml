@@ -12,8 +12,9 @@ light:
   sun: 0.0          # extra direct-sun irradiance on sunlit surfaces (0: no direct sun)
   sun_azimuth_deg: 0.0    # sun direction relative to the road's initial heading, + = left
   sun_elevation_deg: 30.0 # sun height above the horizon (sets shadow length and the glare's image row)
-  glare: 0.0        # peak veiling glare (stray light in the lens) added around the sun, irradiance units
-  glare_width_deg: 20.0   # angular radius of the glare halo
+  sun_radiance: 0.0 # radiance of the sun's disc where it is in view (0: hidden by clouds)
+  glare: 0.0        # lens veiling glare around the sun: radiance glare / angle^2 at angle (deg) from it
+  veil: 0.0         # stray light of the sun spread evenly over the image while the sun is in view
   specular: 0.0     # peak gain of the sun's reflection on the road below the sun (1 + specular x lobe)
   shadow: 0.0       # fraction of the direct sun blocked in object shadows
   headlights: 0.0   # own low beam: irradiance x 100 / z^2 in the beam at distance z (0: off)
@@ -25,23 +26,23 @@ light:
 aps:
   fps: 20.0               # frame rate; exposure is capped by the frame period
   full_well: 10000.0      # electrons at saturation
-  dynamic_range_db: 55.0  # full well / read-noise floor = 10^(55/20) ~ 560
+  dynamic_range_db: 46.0  # full well / read noise: the real sensor's 0.54% of full scale
   sensitivity: 5.0e6      # electrons per second per unit irradiance (quantum efficiency x fill factor x optics)
   target: 0.35            # auto-exposure target mean, fraction of full scale
   exposure_min_us: 20.0
   exposure_max_frac: 0.9  # longest exposure, fraction of the frame period
   ae_rate: 0.5            # auto-exposure step: exposure *= (target / mean)^ae_rate per frame
-  gain_fpn: 0.005         # per-pixel gain fixed-pattern noise (std, fraction)
+  gain_fpn: 0.015         # per-pixel gain fixed-pattern noise (std, fraction)
   dark_current: 50.0      # electrons per second
   adc_bits: 10            # ADC resolution; codes are stored left-aligned in uint16
 dvs:
-  threshold: 0.2          # mean ON/OFF contrast threshold, log-intensity units
+  threshold: 0.3          # mean ON/OFF contrast threshold, log units (real DAVIS346: results/calibration.md)
   threshold_sigma: 0.03   # pixel-to-pixel threshold mismatch (std)
   refractory_us: 500.0    # dead time after an event
   cutoff_hz: 300.0        # photoreceptor bandwidth of bright pixels
   cutoff_irradiance: 0.05 # irradiance above which the bandwidth is full; below it scales with irradiance
   cutoff_min_frac: 0.01   # floor of the bandwidth in the dark, fraction of cutoff_hz
-  knee: 2.0e-4            # irradiance below which the log response turns linear (dark current)
-  shot_noise_hz: 0.005    # shot-noise event rate per pixel at black (a quarter of it at white)
+  knee: 1.0e-5 # irradiance below which the log response turns linear (dark current; ~0.1 lux)
+  shot_noise_hz: 1.0e-4   # shot-noise events per pixel per second at black (a quarter at white)
   shot_white: 0.5         # irradiance counted as white for the shot-noise rate
-  leak_hz: 0.02           # leak events per pixel per second (reference drifts toward ON)
+  leak_hz: 0.0022         # leak events per pixel per second, all ON (the real sensor's static noise)

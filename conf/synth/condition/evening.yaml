@@ -5,13 +5,13 @@ defaults:
   - day
   - _self_
 light:
-  ambient: 0.02
-  sky: 0.04               # the sky stays brighter than the ground at dusk
-  headlights: 0.03
+  ambient: 0.01
+  sky: 0.03 # the sky stays brighter than the ground at dusk
+  headlights: 0.002
   lamp_spacing: 35.0
-  lamp: 0.04
+  lamp: 0.003
   lamp_head: 2.0
-  windows: 0.05
+  windows: 0.02
   visibility: 350.0
 dvs:
   threshold_sigma: 0.04

@@ -6,13 +6,13 @@ defaults:
   - day
   - _self_
 light:
-  ambient: 0.0008
-  sky: 0.0004
-  headlights: 0.025
+  ambient: 1.0e-4 # sky glow only: ~1 lux, 4 orders of magnitude below daylight
+  sky: 5.0e-5
+  headlights: 0.002 # low beam: ~20 lux on the road 10 m ahead
   lamp_spacing: 30.0
-  lamp: 0.03
+  lamp: 0.003 # ~30 lux below a street lamp
   lamp_head: 1.0
-  windows: 0.03
+  windows: 0.01
   visibility: 250.0
 dvs:
   threshold_sigma: 0.05

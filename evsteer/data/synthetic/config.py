@@ -27,7 +27,7 @@ from evsteer.data.synthetic.road import check_scenes
 from evsteer.paths import CONF_DIR
 
 CONDITION_GROUP = "synth/condition"
-GENERATOR_VERSION = 3  # bump when the generator's output for a given config changes
+GENERATOR_VERSION = 4  # bump when the generator's output for a given config changes
 
 Schema = TypeVar("Schema")
 
@@ -117,8 +117,8 @@ def validate_condition(cfg: Any, source: str) -> Condition:
 def validate_size(cfg: Any, source: str, conditions: Sequence[str]) -> Size:
     """A size definition as a checked ``Size`` whose conditions are lighting subsets among ``conditions``."""
     size = validate(Size, cfg, source)
-    if size.seconds <= 0 or size.recordings_per_subset < 1:
-        raise ValueError(f"{source}: seconds must be > 0 and recordings_per_subset >= 1")
+    if size.seconds <= 0 or not 1 <= size.recordings_per_subset <= 100:
+        raise ValueError(f"{source}: seconds must be > 0 and recordings_per_subset in 1..100")
     if len(set(size.conditions)) != len(size.conditions):
         raise ValueError(f"{source}: a condition is listed twice in {size.conditions}")
     for c in size.conditions:

@@ -1,17 +1,18 @@
 """The synthetic dataset component: a size's recordings under the configured conditions plus the manifest, made once.
 
-``conf/dataset/synthetic.yaml`` instantiates ``SyntheticDataset``; ``manifest_path()`` makes the dataset on first use.
-The manifest is written last and carries the hash of everything that determines the bytes (generator version, size
-definition, the parameters of each condition used); a dataset whose manifest lists the planned files with the current
-hash is complete. Recordings are written under temporary names and renamed, so a killed run leaves at most temporary
-files (removed by the next run) and no manifest that could vouch for them.
+``conf/dataset/synthetic.yaml`` instantiates ``SyntheticDataset``; ``manifest_path(subsets)`` makes the recordings of
+the subsets asked for on first use (a table of day_sun waits for day_sun only). Each manifest entry carries the hash of
+everything that determines its bytes (generator version, size definition, its subset's condition); a recording is
+valid where the manifest lists it with the current hash. Recordings are written under temporary names and renamed,
+and a recording about to be made again leaves the manifest first, so a killed run leaves at most temporary files
+(removed by the next run) and no manifest entry that could vouch for them.
 """
 
 from __future__ import annotations
 
 import os
 import sys
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 from functools import cached_property
 from pathlib import Path
@@ -20,7 +21,14 @@ from typing import ClassVar
 from omegaconf import DictConfig, OmegaConf
 
 from evsteer.common import leftover_temporaries, parallel_map, resolve_n_jobs, stable_hash
-from evsteer.data.manifest import ManifestDataset, ManifestEntry, ManifestError, read_manifest, write_manifest
+from evsteer.data.manifest import (
+    SUBSETS,
+    ManifestDataset,
+    ManifestEntry,
+    ManifestError,
+    read_manifest,
+    write_manifest,
+)
 from evsteer.data.synthetic.config import GENERATOR_VERSION, Condition, Size, validate_condition, validate_size
 from evsteer.data.synthetic.recording import generate_recording, recording_name
 
@@ -71,61 +79,93 @@ class SyntheticDataset(ManifestDataset):
             raise ValueError(f"dataset.size: unknown size '{self.size}' (choose from {', '.join(sorted(self._sizes))})")
         return validate_size(self._sizes[self.size], f"dataset.sizes.{self.size}", list(self.conditions))
 
-    def config_hash(self) -> str:
-        """Hash of what determines the bytes: generator version, size definition, each used condition's parameters."""
+    def subset_hash(self, subset: str) -> str:
+        """Hash of what determines the bytes of one subset's recordings: generator version, the size's seed and
+        recording length, and that subset's condition. Changing one condition leaves the other subsets' recordings
+        valid, and more recordings per subset leave the first ones valid."""
         size = self.size_definition
-        used = {c: asdict(self.conditions[c]) for c in size.conditions}
-        return stable_hash({"version": GENERATOR_VERSION, "size": asdict(size), "conditions": used})
+        what = {"version": GENERATOR_VERSION, "seed": size.seed, "seconds": size.seconds}
+        return stable_hash({**what, "condition": asdict(self.conditions[subset])})
 
-    def plan(self) -> list[Job]:
-        """The recordings, in a fixed order; recording i gets seed = size seed * 1000 + i."""
+    def _subsets(self, subsets: Sequence[str] | None) -> list[str]:
+        made = list(self.size_definition.conditions)
+        if subsets is None:
+            return made
+        for subset in subsets:
+            if subset not in made:
+                raise ValueError(f"dataset.sizes.{self.size}: no subset '{subset}' (it makes {', '.join(made)})")
+        return [c for c in made if c in subsets]
+
+    def plan(self, subsets: Sequence[str] | None = None) -> list[Job]:
+        """The recordings of ``subsets`` (default: all the size makes), in a fixed order; recording i of a subset gets
+        seed = size seed * 1000 + 100 * (the subset's index in SUBSETS) + i, so a larger size of a subset holds the
+        recordings of a smaller one and every subset is made on its own."""
         size, jobs = self.size_definition, []
-        for subset in size.conditions:
-            for _ in range(size.recordings_per_subset):
-                seed = size.seed * 1000 + len(jobs)
+        for subset in self._subsets(subsets):
+            for i in range(size.recordings_per_subset):
+                seed = size.seed * 1000 + 100 * SUBSETS.index(subset) + i
                 jobs.append(Job(recording_name(seed), subset, seed, float(size.seconds)))
         return jobs
 
-    def is_complete(self) -> bool:
-        """Whether ``root`` holds this dataset generated with the current config."""
+    def _valid_entries(self) -> list[ManifestEntry]:
+        """The manifest's entries that are planned, on disk and made with the current config of their subset."""
         try:
             entries = read_manifest(self.manifest)
         except ManifestError:
-            return False
-        planned = {(self.root / j.file).resolve() for j in self.plan()}
-        wanted = self.config_hash()
-        return {e.file.resolve() for e in entries} == planned and all(
-            e.config_hash == wanted and e.file.is_file() for e in entries
-        )
+            return []
+        planned = {(self.root / j.file).resolve(): j.subset for j in self.plan()}
+        return [
+            e
+            for e in entries
+            if planned.get(e.file.resolve()) == e.subset
+            and e.file.is_file()
+            and e.config_hash == self.subset_hash(e.subset)
+        ]
 
-    def generate(self, *, force: bool = False, preview: bool = False) -> Path:
-        """The manifest's path; (re)generates the dataset unless it is complete with the current config (or
-        ``force``). ``preview`` also writes ``<recording>.png`` where missing."""
-        jobs = self.plan()
+    def is_complete(self, subsets: Sequence[str] | None = None) -> bool:
+        """Whether ``root`` holds the recordings of ``subsets`` (default: all) made with the current config."""
+        valid = {e.file.resolve() for e in self._valid_entries()}
+        return all((self.root / j.file).resolve() in valid for j in self.plan(subsets))
+
+    def generate(self, subsets: Sequence[str] | None = None, *, force: bool = False, preview: bool = False) -> Path:
+        """The manifest's path, after making the recordings of ``subsets`` (default: all) that are missing or were
+        made with another config (``force``: all of them again). The manifest lists only valid recordings at any
+        time, the others' too. ``preview`` also writes ``<recording>.png`` where missing."""
+        jobs = self.plan(subsets)
         n_jobs = resolve_n_jobs(self.n_jobs, "dataset.n_jobs")
-        if not force and self.is_complete():
-            if preview:
-                for job in jobs:
-                    if not (self.root / job.file).with_suffix(".png").is_file():
-                        _make_preview(self.root / job.file)
+        valid = self._valid_entries()
+        done = set() if force else {e.file.name for e in valid}
+        todo = [j for j in jobs if j.file not in done]
+        if preview:
+            for job in jobs:
+                if job.file in done and not (self.root / job.file).with_suffix(".png").is_file():
+                    _make_preview(self.root / job.file)
+        if not todo:
             return self.manifest
-        digest = self.config_hash()
         self.root.mkdir(parents=True, exist_ok=True)
-        self.manifest.unlink(missing_ok=True)  # from here on the folder vouches for nothing until the new manifest
         for leftover in leftover_temporaries(self.root):
             leftover.unlink(missing_ok=True)
-        planned = {j.file for j in jobs}
+        planned = {j.file for j in self.plan()}
         for stale in self.root.glob("rec*.hdf5"):
             if stale.name not in planned:
                 stale.unlink()
-        work = [(self.root, job, self.conditions[job.subset], 1 + i % n_jobs, preview) for i, job in enumerate(jobs)]
+        remade = {j.file for j in todo}
+        kept = [e for e in valid if e.file.name not in remade]
+        if kept:  # from here on the manifest vouches only for the recordings that stay
+            write_manifest(self.manifest, kept)
+        else:
+            self.manifest.unlink(missing_ok=True)
+        work = [(self.root, job, self.conditions[job.subset], 1 + i % n_jobs, preview) for i, job in enumerate(todo)]
         parallel_map(_make, work, n_jobs, desc=f"{self.name}/{self.size}", unit="rec")
-        entries = [ManifestEntry(self.root / j.file, j.subset, j.seed, j.seconds, digest) for j in jobs]
-        return write_manifest(self.manifest, entries)
+        made = [
+            ManifestEntry(self.root / j.file, j.subset, j.seed, j.seconds, self.subset_hash(j.subset)) for j in todo
+        ]
+        order = {j.file: i for i, j in enumerate(self.plan())}
+        return write_manifest(self.manifest, sorted(kept + made, key=lambda e: order[e.file.name]))
 
-    def manifest_path(self) -> Path:
-        """The manifest, after making the dataset if it is missing or was made with another config."""
-        return self.generate()
+    def manifest_path(self, subsets: Sequence[str] | None = None) -> Path:
+        """The manifest, after making the recordings of ``subsets`` (default: all) that are missing or stale."""
+        return self.generate(subsets)
 
 
 def _make(work: tuple[Path, Job, Condition, int, bool]) -> str:

@@ -56,7 +56,7 @@ class DvsSensor:
         self.leak = (params.leak_hz * self.theta_on * rng.uniform(0.5, 1.5, n)).astype(np.float32)  # log units / s
         self.lp = log_response(irradiance.ravel(), params.knee)
         # start each pixel somewhere between two events, as a sensor that has been running
-        self.base = self.lp - rng.uniform(0, 1, n).astype(np.float32) * self.theta_on * 0.9
+        self.base = self.lp - rng.uniform(0, 1, n).astype(np.float32) * self.theta_on
         self.last_t = np.full(n, -1e12)
         self.t = float(t_us)
 

@@ -1,4 +1,4 @@
-"""One synthetic recording: road, drive, renders, APS frames, DVS events and CAN signals, written atomically.
+"""One synthetic recording: road, drive, traffic, renders, APS frames, DVS events and CAN signals, written atomically.
 
 Renders happen at a rate chosen from the known motion (faster when the car moves faster), the DVS
 interpolates the log intensity linearly between renders, and the APS integrates the same piecewise-linear
@@ -11,7 +11,8 @@ import math
 import os
 import sys
 from collections import deque
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +26,7 @@ from evsteer.data.synthetic.dvs import DvsSensor
 from evsteer.data.synthetic.render import HEIGHT, WIDTH, Renderer
 from evsteer.data.synthetic.road import SCENE_TYPES, check_scenes, make_road
 from evsteer.data.synthetic.signals import vehicle_signals
+from evsteer.data.synthetic.traffic import Traffic, make_traffic
 from evsteer.data.synthetic.vehicle import body_pitch, drive
 
 UNIX_START = 1_490_000_000  # recording of seed s starts at this + 1000 s (Unix seconds)
@@ -32,6 +34,21 @@ MAX_SEED = 1_000_000
 Z_MARGIN = 400.0  # m of road beyond the end of the drive (the camera sees ~250 m ahead)
 BAR = "{desc} {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} s [{elapsed}<{remaining}]"
 CHUNK_S = 1.0  # events are time-sorted and handed to the writer in chunks of this many seconds
+
+
+@dataclass(frozen=True)
+class ObservedFrame:
+    """One APS frame with what made it: the irradiance averaged over its exposure, where the road surface is in
+    view at mid-exposure, the exposure (µs) and the sensor (for its constants)."""
+
+    frame: np.ndarray
+    irradiance: np.ndarray
+    road: np.ndarray
+    exposure_us: float
+    aps: ApsSensor
+
+
+FrameObserver = Callable[[ObservedFrame], None]
 
 
 def recording_name(seed: int) -> str:
@@ -57,6 +74,8 @@ def generate_recording(
     speed_kmh: float | None = None,
     texture: float | None = None,
     scenes: list[str] | None = None,
+    traffic: bool = True,
+    observe: FrameObserver | None = None,
     render_hz_min: float = 30.0,
     render_hz_per_mps: float = 5.0,
     render_hz_max: float = 160.0,
@@ -68,7 +87,9 @@ def generate_recording(
     ``path`` is the file, or an existing folder to write ``recording_name(seed)`` into. ``condition`` is a name
     (day, day_sun, evening, night), a mapping of condition parameters (``base: <name>`` plus overrides) or a
     ``Condition``.
-    ``speed_kmh`` drives at a fixed speed without stops; ``texture`` and ``scenes`` override the condition's scene.
+    ``speed_kmh`` drives at a fixed speed without stops; ``texture`` and ``scenes`` override the condition's scene;
+    ``traffic=False`` leaves out the other vehicles (a scene that moves only with our car). ``observe`` is called
+    for every APS frame with what made it (see ``FrameObserver``), to measure the sensors on the road.
     Renders happen at clip(render_hz_min + render_hz_per_mps * speed, ..., render_hz_max) Hz.
     """
     _check_args(condition, seconds, seed)
@@ -79,14 +100,15 @@ def generate_recording(
     if path.is_dir():
         path = path / recording_name(int(seed))
     rng = np.random.default_rng([int(seed), 0x5EED])
-    rngs = rng.spawn(7)
+    rngs = rng.spawn(8)
     order = rngs[0].permutation(len(scene_types))
     chosen = [scene_types[i] for i in order[: max(1, min(len(order), math.ceil(seconds / 60)))]]
-    v_mean = np.mean([SCENE_TYPES[s][0] for s in chosen]) / 3.6 if speed_kmh is None else speed_kmh / 3.6
+    v_mean = np.mean([SCENE_TYPES[s].cruise_kmh for s in chosen]) / 3.6 if speed_kmh is None else speed_kmh / 3.6
     road = make_road(v_mean * seconds * 1.1 + Z_MARGIN, chosen, rngs[1], cond.scene.lane_width, cond.light.lamp_spacing)
     traj = drive(road, seconds, rngs[2], speed_kmh=speed_kmh)
     pitch = body_pitch(traj.t, traj.v, rngs[6], cond.scene.pitch_std_deg, cond.scene.pitch_hz)
     renderer = Renderer(road, cond.light, rngs[3], texture=cond.scene.texture if texture is None else texture)
+    others = make_traffic(road, traj, seconds, rngs[7], enabled=traffic)
 
     device_start = int(rngs[0].integers(5_000_000, 500_000_000))
     unix_us = (UNIX_START + 1000 * int(seed)) * 1_000_000
@@ -95,12 +117,14 @@ def generate_recording(
         cond,
         renderer,
         traj,
+        others,
         pitch,
         seconds,
         device_start,
         rngs[4],
         rngs[5],
         (render_hz_min, render_hz_per_mps, render_hz_max),
+        observe,
         tqdm(
             total=int(round(seconds * 1e6)),  # simulated µs, shown in s: whole steps add up to the total exactly
             unit_scale=1e-6,
@@ -124,27 +148,27 @@ def _simulate(
     cond,
     renderer: Renderer,
     traj,
+    traffic: Traffic,
     pitch: np.ndarray,
     seconds: float,
     device_start: int,
     aps_rng,
     dvs_rng,
     render_rate,
+    observe: FrameObserver | None,
     bar,
 ):
     """Run renderer, DVS and APS over the drive; returns (event chunks, frames, (N, 4) frame times)."""
     hz_min, hz_per_mps, hz_max = render_rate
     end_us = int(round(seconds * 1e6))
 
-    def render(t_us: int) -> np.ndarray:
+    def pose(t_us: int) -> tuple:
         s = traj.at(t_us * 1e-6)
-        return renderer.render(
-            float(s["x"]),
-            float(s["y"]),
-            float(s["psi"]),
-            float(s["station"]),
-            float(np.interp(t_us * 1e-6, traj.t, pitch)),
-        )
+        at = (float(s["x"]), float(s["y"]), float(s["psi"]), float(s["station"]))
+        return *at, float(np.interp(t_us * 1e-6, traj.t, pitch)), traffic.at(t_us * 1e-6)
+
+    def render(t_us: int) -> np.ndarray:
+        return renderer.render(*pose(t_us))
 
     image = render(0)
     dvs = DvsSensor(cond.dvs, dvs_rng, image, device_start)
@@ -171,7 +195,12 @@ def _simulate(
                 mean = sum(w * history[i][1] for i, w in enumerate(weights) if w > 0)
                 lo, hi = device_start + round(start), device_start + round(next_frame)
                 frame_times.append((lo, hi, lo, hi))
+                exposure_us = aps.exposure_us
                 frames.append(aps.read(mean.astype(np.float32)))
+                if observe is not None:
+                    t_mid = round(next_frame - exposure_us / 2)
+                    _, road = renderer.render(*pose(t_mid), road_mask=True)
+                    observe(ObservedFrame(frames[-1], mean, road, exposure_us, aps))
                 next_frame += period
             while len(history) > 2 and history[1][0] <= next_frame - period:
                 history.popleft()

@@ -19,6 +19,7 @@ import numpy as np
 from evsteer.common import SENSOR_HEIGHT as HEIGHT
 from evsteer.common import SENSOR_WIDTH as WIDTH
 from evsteer.data.synthetic.road import DS, OBJECT_KINDS, Road
+from evsteer.data.synthetic.traffic import Billboards
 
 Z_MAX = 250.0  # m, farthest ground distance rendered
 OBJECT_Z_MAX = 130.0  # m, farthest roadside object drawn
@@ -30,6 +31,9 @@ LIGHT_HALF = 24.0  # m, light map covers this far either side of the centre line
 ASPHALT, VERGE, MARKING = 0.11, 0.20, 0.75  # mean albedos
 ASPHALT_TEX, VERGE_TEX = 0.08, 0.15  # relative texture contrast (std) at texture = 1
 LINE, DASH, DASH_PERIOD = 0.15, 3.0, 12.0  # m: marking width, centre-line dash length and period
+HEADLAMP_DAY, HEADLAMP_NIGHT, TAIL_LAMP = 2.0, 30.0, 0.3  # radiance of car lamps seen by the camera
+SUN_RADIUS_DEG, GLARE_CORE_DEG = 0.27, 0.5  # the sun's angular radius; the halo's flat core
+BOARD_FIELDS = ("x", "y", "width", "height", "albedo", "kind")
 
 
 @dataclass(frozen=True)
@@ -48,8 +52,9 @@ class Light:
     sun: float
     sun_azimuth_deg: float
     sun_elevation_deg: float
+    sun_radiance: float
     glare: float
-    glare_width_deg: float
+    veil: float
     specular: float
     shadow: float
     headlights: float
@@ -149,6 +154,9 @@ class Renderer:
         obj_rng = np.random.default_rng(rng.integers(2**63))
         self.obj_phase = obj_rng.uniform(0, 1, len(road.obj_s))
         self.obj_lit = obj_rng.uniform(0, 1, len(road.obj_s))
+        self.roadside = Billboards(
+            road.obj_x, road.obj_y, road.obj_width, road.obj_height, road.obj_albedo, road.obj_kind
+        )
 
     # ------------------------------------------------------------------ static parts
     def _light_map(self) -> None:
@@ -207,9 +215,12 @@ class Renderer:
         self.sun_row = self.v_horizon - fx * np.tan(np.radians(light.sun_elevation_deg))
         u = (np.arange(3 * WIDTH) - 1.5 * WIDTH)[None, :]
         d2 = (u**2 + (rows - self.sun_row) ** 2) / fx**2
-        width = np.radians(light.glare_width_deg)
+        # the sun's disc (radius SUN_RADIUS_DEG), and the lens's veiling glare: a halo falling as 1 / angle^2 from
+        # the sun (its glare spread function) plus stray light spread evenly over the whole image
+        angle_deg = np.degrees(np.sqrt(d2))
+        disc = np.clip((SUN_RADIUS_DEG - angle_deg) / np.degrees(1 / fx) + 0.5, 0.0, 1.0)  # anti-aliased edge
         self.glare_sprite = (
-            light.glare * (np.exp(-d2 / (2 * (width / 15) ** 2)) + 0.01 * np.exp(-d2 / (2 * width**2)))
+            light.sun_radiance * disc + light.glare / (angle_deg**2 + GLARE_CORE_DEG**2) + light.veil
         ).astype(np.float32)
         g = rows[self.ground_rows] - self.v_horizon
         lobe = np.exp(-((u / (0.12 * fx + 0.8 * g)) ** 2)) * np.exp(-g / (0.25 * fx))
@@ -234,9 +245,21 @@ class Renderer:
         centre[beyond] += 1e4  # the road has turned out of sight: plain verge
         return centre, np.interp(z, f, road.s[idx]), np.interp(z, f, rel)
 
-    def render(self, x: float, y: float, psi: float, station: float, pitch_deg: float = 0.0) -> np.ndarray:
+    def render(
+        self,
+        x: float,
+        y: float,
+        psi: float,
+        station: float,
+        pitch_deg: float = 0.0,
+        traffic: Billboards | None = None,
+        road_mask: bool = False,
+    ) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
         """Irradiance image for the car at world pose (x, y, psi) nearest to road arc length ``station``, the body
-        pitched ``pitch_deg`` (nose up) from rest by the suspension."""
+        pitched ``pitch_deg`` (nose up) from rest by the suspension, with the other vehicles ``traffic``.
+
+        ``road_mask=True`` also returns where the image shows the road surface (asphalt and markings that no object
+        or vehicle hides): for measuring what the sensors make of the road."""
         light, road = self.light, self.road
         centre, along, cos_rel = self._road_ahead(x, y, psi, station)
         r = (self.xz - centre.astype(np.float32)[:, None]) * cos_rel.astype(np.float32)[:, None]  # + = right of centre
@@ -287,53 +310,86 @@ class Renderer:
                 ground *= self.specular_sprite[:, sprite]
         image = self.sky.copy()
         image[self.g0 :] = ground * self.haze + self.hazy_sky
-        self._paint_objects(image, x, y, psi)
+        bare = image[self.g0 :].copy() if road_mask else None
+        self._paint_objects(image, x, y, psi, Billboards.empty() if traffic is None else traffic)
+        if road_mask:
+            mask = np.zeros((HEIGHT, WIDTH), np.float32)
+            mask[self.g0 :] = (on_road > 0.5) & (image[self.g0 :] == bare)
         if sprite is not None:
             image += self.glare_sprite[:, sprite]
-        return shift_rows(image, self.fx * np.tan(np.radians(pitch_deg))) if pitch_deg else image
+        rows = self.fx * np.tan(np.radians(pitch_deg))
+        if pitch_deg:
+            image = shift_rows(image, rows)
+        if not road_mask:
+            return image
+        return image, (shift_rows(mask, rows) if pitch_deg else mask) > 0.5
 
-    def _paint_objects(self, image: np.ndarray, x: float, y: float, psi: float) -> None:
-        road, light, fx = self.road, self.light, self.fx
+    def _paint_objects(self, image: np.ndarray, x: float, y: float, psi: float, traffic: Billboards) -> None:
+        """Paint the roadside objects and the traffic far to near, so nearer ones occlude farther ones."""
+        boards = self.roadside
+        every = Billboards(*(np.r_[getattr(boards, f), getattr(traffic, f)] for f in BOARD_FIELDS))
+        phase = np.r_[self.obj_phase, np.zeros(len(traffic.x))]
+        lit_windows = np.r_[self.obj_lit < 0.5, np.zeros(len(traffic.x), bool)]
+        light, fx = self.light, self.fx
         c, s = np.cos(psi), np.sin(psi)
-        dx, dy = road.obj_x - x, road.obj_y - y
+        dx, dy = every.x - x, every.y - y
         f = dx * c + dy * s
         right = dx * s - dy * c
         u_mid = self.cx + fx * right / np.maximum(f, 1e-3)
-        half_w = fx * road.obj_width / 2 / np.maximum(f, 1e-3)
-        visible = np.flatnonzero((f > 2.0) & (f < OBJECT_Z_MAX) & (u_mid + half_w > 0) & (u_mid - half_w < WIDTH))
+        half_w = fx * every.width / 2 / np.maximum(f, 1e-3)
+        in_view = (f > np.maximum(2.0, 0.7 * every.width)) & (f < OBJECT_Z_MAX)  # closer, a billboard is edge-on
+        visible = np.flatnonzero(in_view & (u_mid + half_w > 0) & (u_mid - half_w < WIDTH))
         h_cam = self.camera.height
-        lamp_kind, building_kind, tree_kind = (OBJECT_KINDS.index(k) for k in ("lamp", "building", "tree"))
+        night = light.headlights > 0
         for i in visible[np.argsort(-f[visible])]:
             fi = f[i]
             u0, u1 = u_mid[i] - half_w[i], u_mid[i] + half_w[i]
             v1 = self.v_horizon + fx * h_cam / fi
-            v0 = self.v_horizon - fx * (road.obj_height[i] - h_cam) / fi
+            v0 = self.v_horizon - fx * (every.height[i] - h_cam) / fi
             r0, r1 = max(int(v0), 0), min(int(np.ceil(v1)), HEIGHT)
             c0, c1 = max(int(np.floor(u0)), 0), min(int(np.ceil(u1)), WIDTH)
             if r1 <= r0 or c1 <= c0:
                 continue
             lit = light.ambient + light.sun * 0.6
-            if light.headlights > 0 and abs(right[i]) < 0.4 * fi:
+            if night and abs(right[i]) < 0.4 * fi:
                 lit += light.headlights * 100.0 / max(fi, 4.0) ** 2
-            haze = np.exp(-fi / light.visibility)
-            kind = road.obj_kind[i]
-            value = np.full((r1 - r0, c1 - c0), road.obj_albedo[i] * lit, np.float32)
-            rows = (np.arange(r0, r1) - v0) / (v1 - v0)  # 0 at the top, 1 at the ground
-            cols = (np.arange(c0, c1) + 0.5 - u0) / (u1 - u0)
-            if kind == building_kind:
-                windows = ((rows[:, None] * road.obj_height[i] / 3.0) % 1 < 0.5) & (
-                    (cols[None, :] * road.obj_width[i] / 2.5 + self.obj_phase[i]) % 1 < 0.45
+            kind = OBJECT_KINDS[every.kind[i]]
+            value = np.full((r1 - r0, c1 - c0), every.albedo[i] * lit, np.float32)
+            rows = ((np.arange(r0, r1) - v0) / (v1 - v0))[:, None]  # 0 at the top, 1 at the ground
+            cols = ((np.arange(c0, c1) + 0.5 - u0) / (u1 - u0))[None, :]
+            if kind == "building":
+                windows = ((rows * every.height[i] / 3.0) % 1 < 0.5) & (
+                    (cols * every.width[i] / 2.5 + phase[i]) % 1 < 0.45
                 )
-                windows &= rows[:, None] < 0.85
-                value[windows] = 0.08 * lit + light.windows * (self.obj_lit[i] < 0.5)
-            elif kind == tree_kind:
-                trunk = (rows[:, None] > 0.6) & (np.abs(cols[None, :] - 0.5) > 0.1)
-                value *= 0.7 + 0.6 * ((rows[:, None] * 7 + cols[None, :] * 5 + self.obj_phase[i]) % 1)
+                windows &= rows < 0.85
+                value[windows] = 0.08 * lit + light.windows * lit_windows[i]
+            elif kind == "tree":
+                trunk = (rows > 0.6) & (np.abs(cols - 0.5) > 0.1)
+                value *= 0.7 + 0.6 * ((rows * 7 + cols * 5 + phase[i]) % 1)
                 value[trunk] = image[r0:r1, c0:c1][trunk]
-            elif kind == lamp_kind:
-                head = rows < 0.06
-                value[head] = light.lamp_head + road.obj_albedo[i] * lit
+            elif kind == "lamp":
+                value[np.broadcast_to(rows < 0.06, value.shape)] = light.lamp_head + every.albedo[i] * lit
+            elif kind == "fence":  # panels with gaps that show what is behind
+                gaps = np.broadcast_to((rows > 0.12) & (rows < 0.9) & ((cols * 10) % 1 > 0.25), value.shape)
+                value[gaps] = image[r0:r1, c0:c1][gaps]
+            elif kind.startswith("car"):
+                self._paint_car(value, rows, cols, kind, lit)
+            haze = np.exp(-fi / light.visibility)
             value = value * haze + image[r0:r1, c0:c1] * (1 - haze)
             cover = np.clip(np.minimum(np.arange(c0, c1) + 1, u1) - np.maximum(np.arange(c0, c1), u0), 0, 1)
             region = image[r0:r1, c0:c1]
             region += (value - region) * cover[None, :].astype(np.float32)
+
+    def _paint_car(self, value: np.ndarray, rows: np.ndarray, cols: np.ndarray, kind: str, lit: float) -> None:
+        """A car seen from behind or from the front: dark glass above, the shadow and wheels below, its lamps (tail
+        lamps of the car ahead, headlamps of oncoming ones: running lights by day, full beams at night)."""
+        glass = (rows > 0.06) & (rows < 0.38) & (np.abs(cols - 0.5) < 0.42)
+        value[np.broadcast_to(glass, value.shape)] = 0.04 * lit
+        value[np.broadcast_to(rows > 0.82, value.shape)] = 0.02 * lit
+        lamps = (rows > 0.5) & (rows < 0.64) & (np.abs(np.abs(cols - 0.5) - 0.36) < 0.09)
+        lamps = np.broadcast_to(lamps, value.shape)
+        night = self.light.headlights > 0
+        if kind == "car_oncoming":
+            value[lamps] += HEADLAMP_NIGHT if night else HEADLAMP_DAY
+        elif night:
+            value[lamps] += TAIL_LAMP

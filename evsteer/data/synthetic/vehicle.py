@@ -1,7 +1,8 @@
 """The car: kinematic bicycle model driven by a pure-pursuit driver with human-like lag and noise.
 
-The driver keeps the right lane, slows for curves (lateral acceleration limit) and comes to full stops at the
-road's traffic lights, waits, and pulls away again; so the speed and steering signals look like real driving.
+The driver keeps its lane (changing lanes where the road says so), slows for curves (lateral acceleration limit)
+and comes to full stops at the road's traffic lights, waits, and pulls away again; so the speed and steering
+signals look like real driving.
 """
 
 from __future__ import annotations
@@ -73,9 +74,7 @@ def drive(
     n = int(round(seconds * SIM_HZ)) + 1
     dt = 1.0 / SIM_HZ
     v_lim = speed_limits(road, params)
-    lane = -road.lane_width / 2
-    normal_x, normal_y = -np.sin(road.theta), np.cos(road.theta)
-    lane_x, lane_y = road.x + lane * normal_x, road.y + lane * normal_y
+    lane_x, lane_y = road.offset_point(road.s, road.lane)
     out = np.zeros((8, n))
     x, y, psi = lane_x[0], lane_y[0], road.theta[0]
     v = v_lim[0] if speed_kmh is None else speed_kmh / 3.6
