@@ -1,4 +1,5 @@
-# evsteer-train: prepare samples, train and test one steering model, track the run in MLflow.
+# evsteer-train: prepare samples, train and test one steering model, track the run in MLflow. evsteer-probe
+# composes the same config to fit the linear probe (the `probe` node) alone.
 # Every group is swappable on the command line, e.g. `evsteer-train model=resnet18 modality=diff subset=night`.
 defaults:
   - _self_
@@ -38,13 +39,20 @@ scheduler:
     decay: 1.0e-4
 scheduler_interval: step
 
+# The linear probe fitted beside every run (and alone by evsteer-probe): ridge regression on the same prepared
+# samples, each input channel average-pooled to grid = [rows, columns], its penalty the alpha of least
+# validation RMSE (features standardised on the training split).
+probe:
+  grid: [4, 4]
+  alphas: [1.0e-3, 1.0e-2, 1.0e-1, 1.0, 10.0, 100.0, 1.0e3, 1.0e4, 1.0e5, 1.0e6]
+
 hydra:
   searchpath:  # experiments/table/ is the `table` group (the paper tables)
     - file://${project_root:}/experiments
-  run:
-    dir: ${paths.root_dir}/outputs/train/${now:%Y-%m-%d}/${now:%H-%M-%S-%f}
+  run:  # outputs/train/... for evsteer-train, outputs/probe/... for evsteer-probe (the same config)
+    dir: ${paths.root_dir}/outputs/${oc.select:hydra.job.name,train}/${now:%Y-%m-%d}/${now:%H-%M-%S-%f}
   sweep:
-    dir: ${paths.root_dir}/multirun/train/${now:%Y-%m-%d}/${now:%H-%M-%S-%f}
+    dir: ${paths.root_dir}/multirun/${oc.select:hydra.job.name,train}/${now:%Y-%m-%d}/${now:%H-%M-%S-%f}
     subdir: ${hydra.job.num}
   job:
     chdir: false

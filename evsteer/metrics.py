@@ -34,3 +34,8 @@ def explained_variance(y_true: ArrayLike, y_pred: ArrayLike) -> float:
     if true_var == 0.0:
         return 1.0 if residual_var == 0.0 else 0.0
     return float(1.0 - residual_var / true_var)
+
+
+def steering_metrics(y_true: ArrayLike, y_pred: ArrayLike) -> dict[str, float]:
+    """The metrics every evaluation reports, by the names they are logged under: ``rmse_deg`` and ``eva``."""
+    return {"rmse_deg": rmse(y_true, y_pred), "eva": explained_variance(y_true, y_pred)}

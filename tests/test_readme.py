@@ -29,14 +29,20 @@ INSTALLED = (
 CFG = " paths.root_dir={tmp} --cfg job"  # composes the config the command would run, and stops there
 HELP = " --help >/dev/null"
 TABLE = "command -v evsteer-reproduce >/dev/null && evsteer-train"  # a table's sweep: its config, composed
-TOOLS = "evsteer-inspect evsteer-synth evsteer-prepare evsteer-train evsteer-reproduce evsteer-table pytest mlflow ruff"
+TOOLS = (
+    "evsteer-inspect evsteer-calibrate evsteer-synth evsteer-prepare evsteer-probe evsteer-train evsteer-reproduce "
+    "evsteer-table pytest mlflow ruff"
+)
 
 # README command (its comment stripped) -> what is appended to make it light ...
 APPEND = {
+    "evsteer-probe subset=day_sun modality=events": CFG,
     "evsteer-train model=resnet18 modality=diff subset=night": CFG,
     "evsteer-train init=imagenet init.weights_path=/path/resnet50-0676ba61.pth": CFG,
     "mlflow ui --backend-store-uri sqlite:///$PWD/mlflow.db": HELP,
     'python -m pytest -m "not slow" -q': " -p no:cacheprovider --collect-only tests/test_common.py",
+    "evsteer-inspect tests/data/davis346-street/davis346-street.aedat4": "",  # seconds, as printed
+    "evsteer-calibrate": " --out {tmp} --step-us 4000",  # the real work at a coarser DVS step, out of results/
     **{
         f"python benchmarks/{name}.py": HELP for name in ("bench_decode", "bench_synth", "bench_prepare", "bench_train")
     },
@@ -55,6 +61,7 @@ REPLACE = {
     f"table=table2 dataset=ddd17 preset=paper preparation=paper{CFG}",
     "evsteer-reproduce all": "command -v evsteer-reproduce",  # the tables one by one: each has its line above
     "evsteer-table table1 [--sweep ID] [--force]": "evsteer-table" + HELP,
+    'pip install "evsteer[davis]"': '.venv/bin/python -c "import aedat"',  # installed with dev, as the README says
     "ruff format . && ruff check .": "ruff format --check tests/test_readme.py && ruff check tests/test_readme.py",
 }
 LIGHT = {**{command: command + suffix for command, suffix in APPEND.items()}, **REPLACE}

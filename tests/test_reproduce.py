@@ -3,6 +3,7 @@ one, and resuming it without re-training."""
 
 from __future__ import annotations
 
+import csv
 import os
 import signal
 import subprocess
@@ -75,6 +76,11 @@ def test_smoke_table_goes_beside_a_fuller_committed_one_then_resumes_and_replace
     ending = out[out.index("Table 1: ResNet50 on the day_sun subset") :]  # the table printed at the end
     row_10 = next(line for line in ending.splitlines() if line.startswith("| 10 ms |"))
     assert row_10 in table and "0.790" in row_10 and "11.53°" in row_10  # ours beside the paper's
+    cell = {r["metric"]: r for r in csv.DictReader(open(results / "local" / "table1.csv")) if r["row"] == "10"}
+    test_eva, train_eva, probe_eva = (float(cell["eva"][key]) for key in ("ours_mean", "train_mean", "probe_mean"))
+    assert float(cell["rmse_deg"]["train_mean"]) > 0 and float(cell["rmse_deg"]["probe_mean"]) > 0
+    marked = " †" if test_eva < probe_eva else ""
+    assert f"| {test_eva:.3f}{marked} | {train_eva:.3f} / {probe_eva:.3f} | 0.790 |" in row_10  # test, train / probe
     assert f"wrote {results / 'local' / 'table1.md'}" in ending and "evsteer-reproduce: table1 took " in ending
     assert ending.rstrip().endswith("(estimated: unknown)")
 

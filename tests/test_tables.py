@@ -98,7 +98,23 @@ def store(tmp_path):
     return client, experiment, tmp_path
 
 
-def add_run(client, experiment, table, row, column, seed, sweep, eva=None, rmse=None, status="FINISHED", **tags):
+def add_run(
+    client,
+    experiment,
+    table,
+    row,
+    column,
+    seed,
+    sweep,
+    eva=None,
+    rmse=None,
+    status="FINISHED",
+    train=None,
+    probe=None,
+    **tags,
+):
+    """A run of one cell; ``train`` and ``probe`` are (EVA, RMSE) of the model on its training split and of the
+    linear probe on the test split."""
     run = client.create_run(
         experiment,
         tags={
@@ -117,16 +133,35 @@ def add_run(client, experiment, table, row, column, seed, sweep, eva=None, rmse=
     if eva is not None:
         client.log_metric(run.info.run_id, "test/eva", eva)
         client.log_metric(run.info.run_id, "test/rmse_deg", rmse)
+    for prefix, metrics in (("train/", train), ("probe/test/", probe)):
+        if metrics is not None:
+            client.log_metric(run.info.run_id, prefix + "eva", metrics[0])
+            client.log_metric(run.info.run_id, prefix + "rmse_deg", metrics[1])
     client.set_terminated(run.info.run_id, status)
     time.sleep(0.002)  # distinct start times
     return run.info.run_id
 
 
 def fill_table1(client, experiment, sweep, seeds=(0,), skip=()):
+    """Test EVA 0.5 + 0.01 i + 0.1 seed at the i-th integration time, training-split EVA 0.3 above it, and a probe
+    of test EVA 0.565 (RMSE 9.5) that the cells of 10 and 25 ms fall below over seeds 0 and 1."""
     for i, t in enumerate(("10", "25", "50", "100", "200")):
         for s in seeds:
             if (t, s) not in skip:
-                add_run(client, experiment, "table1", t, "events", s, sweep, eva=0.5 + 0.01 * i + 0.1 * s, rmse=10 - i)
+                eva = 0.5 + 0.01 * i + 0.1 * s
+                add_run(
+                    client,
+                    experiment,
+                    "table1",
+                    t,
+                    "events",
+                    s,
+                    sweep,
+                    eva=eva,
+                    rmse=10 - i,
+                    train=(eva + 0.3, 5 - i),
+                    probe=(0.565, 9.5),
+                )
 
 
 def test_aggregation_takes_the_latest_complete_sweep_and_ignores_failed_and_duplicate_runs(store):
@@ -178,16 +213,26 @@ def test_table_files_show_ours_beside_the_paper_and_mark_missing_cells(store):
         "not, and do not estimate, the paper's numbers",
     ):
         assert needed in text, needed
-    line_50 = next(line for line in text.splitlines() if line.startswith("| 50 ms"))
+    lines = text.splitlines()
+    assert lines[lines.index(next(line for line in lines if line.startswith("| Integration"))) + 1].count("|") == 7
+    line_50 = next(line for line in lines if line.startswith("| 50 ms"))
     assert "0.805" in line_50 and "9.47°" in line_50 and "±" in line_50
-    line_200 = next(line for line in text.splitlines() if line.startswith("| 200 ms"))
+    assert "| 0.570 ± 0.071 | 0.870 ± 0.071 / 0.565 |" in line_50  # test EVA, then train / probe, not below it
+    line_10 = next(line for line in lines if line.startswith("| 10 ms"))
+    assert "| 0.550 ± 0.071 † | 0.850 ± 0.071 / 0.565 |" in line_10  # below the probe: marked
+    assert "† marks a test EVA below the probe's (2 of 4 cells)" in text
+    line_200 = next(line for line in lines if line.startswith("| 200 ms"))
     assert line_200.count("missing") == 2 and "0.457" in line_200
     rows = list(csv.DictReader(open(csv_path)))
     assert len(rows) == 10
     missing = [r for r in rows if r["row"] == "200"]
-    assert all(r["status"] == "missing" and r["ours_mean"] == "" for r in missing)
+    assert all(r["status"] == "missing" and r["ours_mean"] == r["train_mean"] == r["probe_mean"] == "" for r in missing)
     ok = next(r for r in rows if r["row"] == "10" and r["metric"] == "eva")
     assert float(ok["ours_mean"]) == pytest.approx(0.55) and ok["n_seeds"] == "2" and float(ok["paper"]) == 0.79
+    assert float(ok["train_mean"]) == pytest.approx(0.85) and float(ok["train_std"]) == pytest.approx(0.0707107)
+    assert float(ok["probe_mean"]) == pytest.approx(0.565) and float(ok["probe_std"]) == 0
+    rmse_10 = next(r for r in rows if r["row"] == "10" and r["metric"] == "rmse_deg")
+    assert (float(rmse_10["train_mean"]), float(rmse_10["probe_mean"])) == (5.0, 9.5)
 
 
 def test_unavailable_imagenet_row_says_so_instead_of_a_number(store):

@@ -107,6 +107,9 @@ def test_datamodule_mirrors_training_batches_only():
     np.testing.assert_allclose(batch["y_deg"].numpy(), -train.labels_deg[batch["index"].numpy()], rtol=1e-6)
     val = next(iter(datamodule.val_dataloader()))
     np.testing.assert_array_equal(val["x"].numpy(), data.split("val").images[val["index"].numpy()])
+    evaluated = next(iter(datamodule.train_eval_dataloader()))  # the training split's metrics: in order, unmirrored
+    np.testing.assert_array_equal(evaluated["index"].numpy(), np.arange(len(evaluated["index"])))
+    np.testing.assert_array_equal(evaluated["x"].numpy(), train.images[: len(evaluated["index"])])
 
 
 def fit(data, net, sequence_length=None, epochs=2):

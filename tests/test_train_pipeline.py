@@ -9,6 +9,8 @@ import pytest
 import yaml
 from mlflow.tracking import MlflowClient
 
+from evsteer.data.prepare import prepare
+from evsteer.probe import linear_probe
 from evsteer.tables.spec import compose_job as compose_train
 from evsteer.training.tracking import CreateExperiment
 from evsteer.training.train import train
@@ -31,8 +33,10 @@ def run_cli(*overrides: str) -> subprocess.CompletedProcess:
 
 
 def test_smoke_run_leaves_a_finished_mlflow_run(tmp_path, data_dir):
-    out = run_cli(*smoke(tmp_path, data_dir, "model=resnet18", "logger.log_model=true"))
+    overrides = smoke(tmp_path, data_dir, "model=resnet18", "logger.log_model=true")
+    out = run_cli(*overrides)
     assert out.returncode == 0, out.stderr[-3000:]
+    cfg = compose_train([*overrides, f"paths.output_dir={tmp_path}/probe"])
 
     client = MlflowClient(tracking_uri=f"sqlite:///{tmp_path}/mlflow.db")
     experiment = client.get_experiment_by_name("synthetic")
@@ -54,9 +58,13 @@ def test_smoke_run_leaves_a_finished_mlflow_run(tmp_path, data_dir):
     params = run.data.params
     assert params["model.net.arch"] == "resnet18" and params["optimizer.lr"] == "0.0001"
     assert params["preparation.output_size"] == "[64, 86]" and int(params["prepared.n_test"]) > 0
-    for key in ("test/rmse_deg", "test/eva", "val/rmse_deg", "val/eva", "val/loss", "train/loss"):
+    for key in ("test/rmse_deg", "test/eva", "val/rmse_deg", "val/eva", "val/loss", "train/loss", "train/eva"):
         assert key in run.data.metrics, key
-    assert run.data.metrics["test/rmse_deg"] > 0
+    assert run.data.metrics["test/rmse_deg"] > 0 and run.data.metrics["train/rmse_deg"] > 0
+    probe = linear_probe(
+        prepare(cfg.dataset, cfg.subset.name, cfg.modality, cfg.preparation), cfg.probe.grid, cfg.probe.alphas
+    )
+    assert probe.metrics() == {k: v for k, v in run.data.metrics.items() if k.startswith("probe/")}  # the same data
     assert len(client.get_metric_history(run.info.run_id, "val/rmse_deg")) == 1  # one epoch
 
     artifacts = {a.path for a in client.list_artifacts(run.info.run_id)}
@@ -98,6 +106,7 @@ def test_same_config_and_seed_give_the_same_test_metrics(tmp_path, data_dir):
     first = in_process(tmp_path, data_dir, "a")
     again = in_process(tmp_path, data_dir, "b")
     assert first == again
+    assert {"test/eva", "train/eva", "probe/test/eva", "probe/val/eva", "probe/train/eva"} <= set(first)
     assert in_process(tmp_path, data_dir, "c", "seed=1") != first
 
 

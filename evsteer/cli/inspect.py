@@ -1,4 +1,4 @@
-"""evsteer-inspect FILE [--json]: what is in a raw DDD17/DDD20 recording, before using it."""
+"""evsteer-inspect FILE [--json]: what is in a raw DDD17/DDD20 recording or a DV .aedat4 file, before using it."""
 
 from __future__ import annotations
 
@@ -6,6 +6,7 @@ import argparse
 import json
 import sys
 
+from evsteer.data.aedat4 import Aedat4Error, read_aedat4, summarize_aedat4
 from evsteer.data.ddd17 import Recording, RecordingError
 from evsteer.data.ddd17.example import write_example_recording
 from evsteer.data.ddd17.summary import summarize_recording
@@ -70,9 +71,32 @@ def format_summary(s: dict) -> str:
     return "\n".join(lines)
 
 
+def format_aedat4_summary(s: dict) -> str:
+    """Human-readable lines of an AEDAT4 summary: the DDD17 summary's event and frame lines, plus exposure."""
+    ev, fr = s["events"], s["frames"]
+
+    def num(v, fmt="{:,.0f}"):
+        return "n/a" if v is None else fmt.format(v)
+
+    exposure = fr["exposure_ms"]
+    return "\n".join(
+        [
+            f"file        {s['file']} ({s['size_bytes'] / 1e6:,.1f} MB, AEDAT4, sensor {s['sensor'][0]} x "
+            f"{s['sensor'][1]})",
+            f"duration    {s['duration_s']:.3f} s",
+            f"events      {ev['count']:,}  mean {num(ev['mean_rate_ev_s'])} ev/s  peak {num(ev['peak_rate_ev_s'])} "
+            f"ev/s (1 s bins)  ON {num(ev['on_fraction'], '{:.1%}')}",
+            f"frames      {fr['count']:,}  {num(fr['rate_hz'], '{:.2f}')} Hz  mean level "
+            f"{num(fr['mean_level'], '{:.1f}')} / 255",
+            "exposure    " + ("n/a" if exposure is None else f"{exposure[0]:.3f} .. {exposure[1]:.3f} ms"),
+            f"packets     {', '.join(f'{k} {v:,}' for k, v in s['packets'].items())}",
+        ]
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="evsteer-inspect", description=__doc__)
-    parser.add_argument("file", help="raw recording (rec*.hdf5)")
+    parser.add_argument("file", help="raw recording (rec*.hdf5) or DV recording (*.aedat4)")
     parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     parser.add_argument(
         "--write-example", action="store_true", help="first write a small example recording to FILE, then inspect it"
@@ -81,12 +105,17 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.write_example:
             write_example_recording(args.file)
-        with Recording(args.file) as rec:
-            summary = summarize_recording(rec)
-    except (RecordingError, OSError) as exc:
+        if args.file.lower().endswith(".aedat4"):
+            summary = summarize_aedat4(read_aedat4(args.file))
+            text = format_aedat4_summary
+        else:
+            with Recording(args.file) as rec:
+                summary = summarize_recording(rec)
+            text = format_summary
+    except (RecordingError, Aedat4Error, OSError) as exc:
         print(f"evsteer-inspect: {exc}", file=sys.stderr)
         return 2
-    print(json.dumps(summary) if args.json else format_summary(summary))
+    print(json.dumps(summary) if args.json else text(summary))
     return 0
 
 

@@ -17,27 +17,39 @@ from mlflow.tracking import MlflowClient
 
 from evsteer.tables.spec import TableSpec
 
-METRICS = {"eva": "test/eva", "rmse_deg": "test/rmse_deg"}
+METRICS = ("eva", "rmse_deg")
+# Whose metric a cell reports: the model's on the test split (the table's number), the model's on its training
+# split, and the linear probe's on the test split; each is the prefix of the MLflow metric keys.
+EVALUATIONS = {"test": "test/", "train": "train/", "probe": "probe/test/"}
 
 
 @dataclass
 class Cell:
-    """Our result for one (row, column): mean and std over seeds of each metric, or why there is none."""
+    """Our result for one (row, column): mean and std over seeds of each metric of each evaluation (the test split
+    by default, see ``EVALUATIONS``), or why there is none."""
 
     runs: list[Run] = field(default_factory=list)
     unavailable: str | None = None
 
-    def mean(self, metric: str) -> float | None:
-        values = self.values(metric)
+    def mean(self, metric: str, evaluation: str = "test") -> float | None:
+        values = self.values(metric, evaluation)
         return float(np.mean(values)) if values else None
 
-    def std(self, metric: str) -> float | None:
-        values = self.values(metric)
+    def std(self, metric: str, evaluation: str = "test") -> float | None:
+        values = self.values(metric, evaluation)
         return float(np.std(values, ddof=1)) if len(values) > 1 else None
 
-    def values(self, metric: str) -> list[float]:
-        key = METRICS[metric]
+    def values(self, metric: str, evaluation: str = "test") -> list[float]:
+        if metric not in METRICS:
+            raise KeyError(f"no metric '{metric}' (metrics: {', '.join(METRICS)})")
+        key = EVALUATIONS[evaluation] + metric
         return [r.data.metrics[key] for r in self.runs if key in r.data.metrics]
+
+    @property
+    def below_probe(self) -> bool:
+        """Whether the model's mean test EVA falls below the linear probe's on the same samples."""
+        ours, probe = self.mean("eva"), self.mean("eva", "probe")
+        return ours is not None and probe is not None and ours < probe
 
     @property
     def seeds(self) -> list[str]:

@@ -10,6 +10,8 @@ from evsteer.tables.aggregate import Cell, TableResult
 
 MISSING = "missing"
 OK = "ok"
+NOT_LOGGED = "–"  # a metric the cell's runs do not have (runs made before it was logged)
+BELOW_PROBE = "†"  # after a test EVA below the linear probe's
 
 
 def cell_status(cell: Cell) -> str:
@@ -17,15 +19,41 @@ def cell_status(cell: Cell) -> str:
     return "unavailable: " + cell.unavailable if cell.unavailable else (OK if cell.runs else MISSING)
 
 
-def _metric(cell: Cell, metric: str, digits: int) -> str:
+def _metric(cell: Cell, metric: str, digits: int, evaluation: str = "test") -> str:
     if cell.unavailable:
         return f"n/a ({cell.unavailable})"
-    mean = cell.mean(metric)
+    mean = cell.mean(metric, evaluation)
     if mean is None:
         return MISSING
-    std = cell.std(metric)
+    std = cell.std(metric, evaluation)
     unit = "°" if metric == "rmse_deg" else ""
     return f"{mean:.{digits}f}{unit}" + (f" ± {std:.{digits}f}" if std is not None else "")
+
+
+def _test_eva(cell: Cell) -> str:
+    """The table's number: the test EVA, marked where it is below the linear probe's."""
+    return _metric(cell, "eva", 3) + (f" {BELOW_PROBE}" if cell.below_probe else "")
+
+
+def _train_and_probe_eva(cell: Cell) -> str:
+    """``train / probe``: the model's EVA on its training split (mean ± std) and the probe's test EVA (its mean: the
+    probe does not depend on the seed); empty where the cell has no number."""
+    if cell.unavailable or not cell.runs:
+        return ""
+    train = _metric(cell, "eva", 3, "train") if cell.values("eva", "train") else NOT_LOGGED
+    probe = cell.mean("eva", "probe")
+    return f"{train} / {NOT_LOGGED if probe is None else f'{probe:.3f}'}"
+
+
+def probe_note(result: TableResult) -> str:
+    """What the train / probe column shows, and how many cells fall below the probe."""
+    measured = [c for c in result.cells.values() if c.mean("eva") is not None and c.mean("eva", "probe") is not None]
+    below = sum(c.below_probe for c in measured)
+    return (
+        "EVA train / probe: the model's EVA on its training split (best checkpoint, no augmentation) and the test "
+        "EVA of a linear probe on the same samples (ridge regression on the inputs average-pooled to a small grid, "
+        f"`evsteer-probe`); {BELOW_PROBE} marks a test EVA below the probe's ({below} of {len(measured)} cells)."
+    )
 
 
 def header_lines(result: TableResult, command: str) -> list[str]:
@@ -63,15 +91,29 @@ def table_lines(result: TableResult) -> list[str]:
     head = [spec.row_header] + (["Input"] if with_input else [])
     for col in spec.columns:
         prefix = f"{col.label} " if len(spec.columns) > 1 else ""
-        head += [f"{prefix}EVA (ours)", f"{prefix}EVA (paper)", f"{prefix}RMSE (ours)", f"{prefix}RMSE (paper)"]
+        head += [
+            f"{prefix}EVA (ours)",
+            f"{prefix}EVA train / probe",
+            f"{prefix}EVA (paper)",
+            f"{prefix}RMSE (ours)",
+            f"{prefix}RMSE (paper)",
+        ]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for row in spec.rows:
         cells = [row.label] + ([row.input or ""] if with_input else [])
         for col in spec.columns:
             ours = result.cells[(row.key, col.key)]
             eva, rmse = spec.paper[(row.key, col.key)]
-            cells += [_metric(ours, "eva", 3), f"{eva:.3f}", _metric(ours, "rmse_deg", 2), f"{rmse:.2f}°"]
+            cells += [
+                _test_eva(ours),
+                _train_and_probe_eva(ours),
+                f"{eva:.3f}",
+                _metric(ours, "rmse_deg", 2),
+                f"{rmse:.2f}°",
+            ]
         lines.append("| " + " | ".join(cells) + " |")
+    if result.runs:
+        lines += ["", probe_note(result)]
     missing = [f"{r} / {c}" for (r, c), cell in result.cells.items() if cell_status(cell) == MISSING]
     if missing:
         lines += ["", f"Missing cells (no finished run): {', '.join(missing)}."]
@@ -89,8 +131,14 @@ def render_markdown(result: TableResult, command: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _number(value: float | None) -> str:
+    return "" if value is None else f"{value:.6g}"
+
+
 def write_table(result: TableResult, results_dir: Path, command: str) -> tuple[Path, Path]:
-    """``<results>/<table>.md`` and ``<results>/<table>.csv``."""
+    """``<results>/<table>.md`` and ``<results>/<table>.csv``: per cell and metric the test mean and std over seeds
+    (``ours_*``), the same on the training split (``train_*``) and the linear probe's on the test split
+    (``probe_*``)."""
     results_dir.mkdir(parents=True, exist_ok=True)
     md = results_dir / f"{result.spec.name}.md"
     md.write_text(render_markdown(result, command))
@@ -98,24 +146,31 @@ def write_table(result: TableResult, results_dir: Path, command: str) -> tuple[P
     with open(path, "w", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(
-            ["table", "row", "column", "metric", "ours_mean", "ours_std", "n_seeds", "paper", "status", "run_ids"]
+            [
+                *("table", "row", "column", "metric", "ours_mean", "ours_std", "n_seeds", "paper", "status", "run_ids"),
+                *("train_mean", "train_std", "probe_mean", "probe_std"),
+            ]
         )
         for (row, col), cell in result.cells.items():
             status = cell_status(cell)
             for metric, paper in zip(("eva", "rmse_deg"), result.spec.paper[(row, col)]):
-                mean, std = cell.mean(metric), cell.std(metric)
                 writer.writerow(
                     [
                         result.spec.name,
                         row,
                         col,
                         metric,
-                        "" if mean is None else f"{mean:.6g}",
-                        "" if std is None else f"{std:.6g}",
+                        _number(cell.mean(metric)),
+                        _number(cell.std(metric)),
                         len(cell.values(metric)),
                         paper,
                         status,
                         " ".join(r.info.run_id for r in cell.runs),
+                        *(
+                            _number(statistic(metric, evaluation))
+                            for evaluation in ("train", "probe")
+                            for statistic in (cell.mean, cell.std)
+                        ),
                     ]
                 )
     return md, path

@@ -109,7 +109,9 @@ class SteeringDataModule(pl.LightningDataModule):
         self.eval_batch_size = eval_batch_size or batch_size
         self.num_workers, self.sequence_length, self.seed = num_workers, sequence_length, seed
 
-    def _loader(self, split: str, batch_size: int, shuffle: bool, per_epoch: bool = True) -> DataLoader:
+    def _loader(
+        self, split: str, batch_size: int, shuffle: bool, per_epoch: bool = True, augment: bool = True
+    ) -> DataLoader:
         samples = self.data.split(split)
         if len(samples) == 0:
             raise ValueError(f"the {split} split has no samples (see the preparation config and the dataset)")
@@ -117,7 +119,12 @@ class SteeringDataModule(pl.LightningDataModule):
             SampleBatches(samples, self.sequence_length, normalize=self.data.normalizer.normalize),
             batch_size=None,
             sampler=EpochBatches(
-                len(samples), batch_size, shuffle, self.seed, per_epoch=per_epoch, mirror=samples.mirror
+                len(samples),
+                batch_size,
+                shuffle,
+                self.seed,
+                per_epoch=per_epoch,
+                mirror=samples.mirror if augment else 0.0,
             ),
             num_workers=self.num_workers,
             persistent_workers=self.num_workers > 0,
@@ -133,3 +140,8 @@ class SteeringDataModule(pl.LightningDataModule):
 
     def test_dataloader(self) -> DataLoader:
         return self._loader("test", self.eval_batch_size, shuffle=True, per_epoch=False)
+
+    def train_eval_dataloader(self) -> DataLoader:
+        """The whole training split in order, without augmentation, in evaluation batches: the trained model's
+        training-split metrics (``Trainer.predict``)."""
+        return self._loader("train", self.eval_batch_size, shuffle=False, augment=False)

@@ -11,7 +11,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from evsteer.metrics import explained_variance, rmse
+from evsteer.metrics import steering_metrics
 
 
 class InverseTimeDecay:
@@ -89,12 +89,15 @@ class SteeringRegressor(pl.LightningModule):
         self.log(f"{stage}/loss", F.mse_loss(pred, batch["y"]), on_epoch=True, batch_size=len(batch["y"]))
         self._outputs.append((batch["index"].cpu(), pred.detach().float().cpu(), batch["y_deg"].cpu()))
 
+    def _degrees(self, pred: np.ndarray) -> np.ndarray:
+        return np.asarray(self.denormalize(pred), dtype=np.float64)
+
     def _eval_epoch_end(self, stage: str) -> dict[str, np.ndarray]:
         index, pred, truth = (torch.cat(t).numpy() for t in zip(*self._outputs))
         self._outputs.clear()
-        pred_deg = np.asarray(self.denormalize(pred), dtype=np.float64)
-        self.log(f"{stage}/rmse_deg", rmse(truth, pred_deg))
-        self.log(f"{stage}/eva", explained_variance(truth, pred_deg))
+        pred_deg = self._degrees(pred)
+        for name, value in steering_metrics(truth, pred_deg).items():
+            self.log(f"{stage}/{name}", value)
         return {"index": index, "truth_deg": truth, "prediction_deg": pred_deg}
 
     def on_validation_epoch_start(self) -> None:
@@ -116,6 +119,11 @@ class SteeringRegressor(pl.LightningModule):
 
     def on_test_epoch_end(self) -> None:
         self.test_predictions = self._eval_epoch_end("test")
+
+    def predict_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> dict[str, np.ndarray]:
+        """The batch's labels and predictions in degrees (``Trainer.predict``, e.g. the training split's EVA)."""
+        pred = self(batch["x"]).detach().float().cpu().numpy()
+        return {"truth_deg": batch["y_deg"].cpu().numpy(), "prediction_deg": self._degrees(pred)}
 
     def configure_optimizers(self):
         optimizer = self.optimizer_factory(self.parameters())

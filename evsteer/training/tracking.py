@@ -168,6 +168,13 @@ def finished_run(client: MlflowClient, experiment_id: str, tags: Mapping[str, st
     )
 
 
+def final_metrics(metrics: Mapping[str, float]) -> dict[str, float]:
+    """A run's final evaluation among its metrics: the best checkpoint's ``test/...`` and ``train/rmse_deg``,
+    ``train/eva`` (not the per-epoch ``train/loss``), and the linear probe's ``probe/...``."""
+    final = ("train/rmse_deg", "train/eva")
+    return {k: float(v) for k, v in metrics.items() if k.startswith(("test/", "probe/")) or k in final}
+
+
 def adopt_run(client: MlflowClient, run: Any, sweep_id: str | None) -> None:
     """Count a finished run in another sweep too (a resumed table sweep skips the cells it already has)."""
     if not sweep_id:

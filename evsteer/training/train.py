@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 import hydra
+import numpy as np
 import pytorch_lightning as pl
 from hydra.utils import instantiate
 from mlflow.tracking import MlflowClient
@@ -25,8 +26,10 @@ from omegaconf import DictConfig, OmegaConf
 from pytorch_lightning.loggers import MLFlowLogger
 
 from evsteer.data.prepare import prepare
+from evsteer.metrics import steering_metrics
 from evsteer.models.resnet import ImageNetWeightsError, load_imagenet_state_dict
 from evsteer.paths import CONF_DIR
+from evsteer.probe import linear_probe
 from evsteer.training import tracking
 from evsteer.training.datamodule import SteeringDataModule
 from evsteer.training.module import SteeringRegressor
@@ -113,8 +116,18 @@ def init_weights(cfg: DictConfig) -> InitWeights:
         return InitWeights(unavailable=f"ImageNet weights unavailable: {exc.problem}. {exc.remedy}")
 
 
+def training_split_metrics(
+    trainer: pl.Trainer, module: SteeringRegressor, datamodule: SteeringDataModule
+) -> dict[str, float]:
+    """The best checkpoint on the whole training split, without augmentation: ``train/rmse_deg``, ``train/eva``."""
+    batches = trainer.predict(module, dataloaders=datamodule.train_eval_dataloader(), ckpt_path="best")
+    truth, prediction = (np.concatenate([b[key] for b in batches]) for key in ("truth_deg", "prediction_deg"))
+    return {f"train/{name}": value for name, value in steering_metrics(truth, prediction).items()}
+
+
 def train(cfg: DictConfig) -> dict[str, float]:
-    """One run of the composed config; returns the final test metrics.
+    """One run of the composed config; returns its final metrics (``tracking.final_metrics``): the best
+    checkpoint's on the test and the training split, and the linear probe's.
 
     In a table sweep a cell that already has a finished run of the same config is not trained again (the run is
     counted in this sweep too), and a cell that cannot run (ImageNet weights unavailable) is recorded as such."""
@@ -140,7 +153,7 @@ def train(cfg: DictConfig) -> dict[str, float]:
             log.info(
                 "%s: finished run %s has this config, not training again", tracking.run_name(tags), done.info.run_id
             )
-            return {k: v for k, v in done.data.metrics.items() if k.startswith("test/")}
+            return tracking.final_metrics(done.data.metrics)
     output_dir = Path(cfg.paths.output_dir)
     output_dir.mkdir(parents=True, exist_ok=True)
     if cfg.ckpt_path is not None:  # keep the checkpoints together, so the best one so far stays known
@@ -165,9 +178,15 @@ def train(cfg: DictConfig) -> dict[str, float]:
     client, run_id = logger.experiment, logger.run_id
     try:
         log_inputs(logger, cfg, data, output_dir)
+        probe = linear_probe(data, cfg.probe.grid, cfg.probe.alphas)
+        logger.log_metrics(probe.metrics())
+        log.info("\n".join(probe.report()))
         trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.ckpt_path)
         client.update_run(run_id, status="RUNNING")  # fit's teardown marked the run finished; the test is to come
         trainer.test(module, datamodule=datamodule, ckpt_path="best")
+        test = {k: float(v) for k, v in trainer.callback_metrics.items() if k.startswith("test/")}
+        train_split = training_split_metrics(trainer, module, datamodule)
+        logger.log_metrics(train_split)
         predictions = tracking.write_predictions(
             output_dir / "test_predictions.csv",
             data.split("test"),
@@ -179,7 +198,7 @@ def train(cfg: DictConfig) -> dict[str, float]:
         client.set_terminated(run_id, "FAILED")
         raise
     client.set_terminated(run_id, "FINISHED")
-    return {k: float(v) for k, v in trainer.callback_metrics.items() if k.startswith("test/")}
+    return {**test, **train_split, **probe.metrics()}
 
 
 tracking.code_version()  # the commit of the code this process loaded
