@@ -87,15 +87,23 @@ def test_a_subset_is_made_on_its_own_and_a_changed_condition_remakes_only_its_su
         brighter.manifest_path(["evening"])
 
 
-def test_larger_size_of_a_subset_holds_the_smaller_ones_recordings(tmp_path):
-    small = tiny(tmp_path).plan(["night"])
-    large = instantiate(
-        compose_config(
-            "synth",
-            [*tiny_overrides(tmp_path), "dataset.sizes.tiny.recordings_per_subset=3"],
-        ).dataset
-    ).plan(["night"])
-    assert large[: len(small)] == small and len(large) == 3
+def test_a_smaller_size_reads_the_first_recordings_of_a_larger_one_and_keeps_the_rest(tmp_path, monkeypatch):
+    """A learning curve over sizes reuses one folder: the smaller size's recordings are the larger one's first."""
+
+    def sized(n):
+        return instantiate(
+            compose_config(
+                "synth", [*tiny_overrides(tmp_path), f"dataset.sizes.tiny.recordings_per_subset={n}"]
+            ).dataset
+        )
+
+    large = sized(3).entries(["night"])
+    assert [e.seed for e in large] == [4300, 4301, 4302]
+    monkeypatch.setattr(synth_dataset, "generate_recording", None)  # nothing may be generated from here on
+    small = sized(2).entries(["night"])
+    assert [e.file for e in small] == [e.file for e in large[:2]]
+    assert all(e.file.is_file() for e in large) and len(read_manifest(tmp_path / "manifest.csv")) == 3
+    assert [e.seed for e in sized(3).entries(["night"])] == [4300, 4301, 4302]
 
 
 def test_command_line_condition_override_reaches_the_condition_and_the_hash(tmp_path):

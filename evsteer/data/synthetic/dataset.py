@@ -108,19 +108,21 @@ class SyntheticDataset(ManifestDataset):
         return jobs
 
     def _valid_entries(self) -> list[ManifestEntry]:
-        """The manifest's entries that are planned, on disk and made with the current config of their subset."""
+        """The manifest's entries that are on disk and were made with the current config of their subset (a larger
+        size's extra recordings among them: a smaller size of the same seed leaves them be)."""
         try:
             entries = read_manifest(self.manifest)
         except ManifestError:
             return []
-        planned = {(self.root / j.file).resolve(): j.subset for j in self.plan()}
+        made = set(self.size_definition.conditions)
         return [
-            e
-            for e in entries
-            if planned.get(e.file.resolve()) == e.subset
-            and e.file.is_file()
-            and e.config_hash == self.subset_hash(e.subset)
+            e for e in entries if e.subset in made and e.file.is_file() and e.config_hash == self.subset_hash(e.subset)
         ]
+
+    def entries(self, subsets: Sequence[str] | None = None) -> list[ManifestEntry]:
+        """The planned recordings of ``subsets`` (default: all), made first where missing or stale."""
+        planned = {j.file for j in self.plan(subsets)}
+        return [e for e in super().entries(subsets) if e.file.name in planned]
 
     def is_complete(self, subsets: Sequence[str] | None = None) -> bool:
         """Whether ``root`` holds the recordings of ``subsets`` (default: all) made with the current config."""
@@ -145,9 +147,9 @@ class SyntheticDataset(ManifestDataset):
         self.root.mkdir(parents=True, exist_ok=True)
         for leftover in leftover_temporaries(self.root):
             leftover.unlink(missing_ok=True)
-        planned = {j.file for j in self.plan()}
-        for stale in self.root.glob("rec*.hdf5"):
-            if stale.name not in planned:
+        listed = {e.file.name for e in valid} | {j.file for j in self.plan()}
+        for stale in self.root.glob("rec*.hdf5"):  # neither valid nor planned: made with another config
+            if stale.name not in listed:
                 stale.unlink()
         remade = {j.file for j in todo}
         kept = [e for e in valid if e.file.name not in remade]
@@ -160,8 +162,7 @@ class SyntheticDataset(ManifestDataset):
         made = [
             ManifestEntry(self.root / j.file, j.subset, j.seed, j.seconds, self.subset_hash(j.subset)) for j in todo
         ]
-        order = {j.file: i for i, j in enumerate(self.plan())}
-        return write_manifest(self.manifest, sorted(kept + made, key=lambda e: order[e.file.name]))
+        return write_manifest(self.manifest, sorted(kept + made, key=lambda e: e.seed))
 
     def manifest_path(self, subsets: Sequence[str] | None = None) -> Path:
         """The manifest, after making the recordings of ``subsets`` (default: all) that are missing or stale."""
