@@ -13,7 +13,7 @@ from evsteer.cli.reproduce import seed_override
 from evsteer.tables.aggregate import collect
 from evsteer.tables.estimate import estimate, job_tags
 from evsteer.tables.estimate import sweep_jobs as estimate_jobs
-from evsteer.tables.figures import figure6, figure7, figure8, relative_error_by_angle
+from evsteer.tables.figures import figure6, figure7, figure8, learning_curve, relative_error_by_angle
 from evsteer.tables.render import render_markdown, write_table
 from evsteer.tables.spec import compose_train, load_table_spec, table_names
 
@@ -24,6 +24,7 @@ EXPECTED = {
         for n in range(2, 6)
     },
     "table6": {(a, "all") for a in ("bojarski", "cnn_lstm", "resnet18", "resnet50_imagenet", "resnet50_random")},
+    "learning_curve": {(k, m) for k in ("2", "4", "6", "8") for m in ("events", "grayscale")},
 }
 SUBSETS = {
     "table1": "day_sun",
@@ -32,6 +33,7 @@ SUBSETS = {
     "table4": "evening",
     "table5": "night",
     "table6": "all",
+    "learning_curve": "day_sun",
 }
 
 
@@ -48,12 +50,12 @@ def test_each_table_sweeps_exactly_its_cells(table):
     assert len(cells) == len(EXPECTED[table]) and set(cells) == EXPECTED[table]
     assert {j.subset.name for j in jobs} == {SUBSETS[table]}
     spec = load_table_spec(table)
-    assert set(spec.cells) == EXPECTED[table] and set(spec.paper) == EXPECTED[table]
+    assert set(spec.cells) == EXPECTED[table] and set(spec.paper) == (set() if spec.is_study else EXPECTED[table])
 
 
 def test_the_tables_are_the_table_files_without_their_bases():
     assert table_names() == tuple(sorted(EXPECTED))
-    with pytest.raises(ValueError, match=r"table9: no such table \(tables: table1, table2, .*table6\)"):
+    with pytest.raises(ValueError, match=r"table9: no such table \(tables: learning_curve, table1, table2, .*table6\)"):
         load_table_spec("table9")
     with pytest.raises(ValueError, match="_subset_grid: no such table"):
         load_table_spec("_subset_grid")
@@ -72,6 +74,35 @@ def test_table_contents_match_the_paper_protocol():
     assert all(j.modality.name == "events" for k, j in t6.items() if k.startswith("resnet"))
     assert t6["resnet50_imagenet"].init.fallback is None  # its row must say the weights were unavailable
     assert t6["resnet18"].init.fallback == "random" and {j.init.fallback for j in t1} == {"random"}
+
+
+def test_learning_curve_sweeps_nested_sizes_of_the_default():
+    jobs = sweep_jobs("learning_curve")
+    assert {j.dataset.size for j in jobs} == {"default"} and {j.model.name for j in jobs} == {"resnet18"}
+    assert sorted({j.dataset.sizes.default.recordings_per_subset for j in jobs}) == [2, 4, 6, 8]
+    assert {j.modality.window_ms for j in jobs if j.modality.name == "events"} == {50}
+
+
+def test_a_study_has_no_paper_columns_and_its_figure_plots_the_minutes(store):
+    client, experiment, tmp_path = store
+    for k, minutes in (("2", 4), ("4", 8), ("6", 12), ("8", 16)):
+        for column in ("events", "grayscale"):
+            for seed in (0, 1):
+                eva = minutes / 20 + 0.05 * seed + (0.1 if column == "events" else 0.0)
+                add_run(
+                    client, experiment, "learning_curve", k, column, seed, "curve", eva=eva, rmse=10.0, probe=(0.2, 12)
+                )
+    result = collect(client, load_table_spec("learning_curve"))
+    md = render_markdown(result, "evsteer-table learning_curve")
+    assert md.startswith("# Study learning_curve: ResNet18 on day_sun against minutes of driving")
+    assert "(paper)" not in md and "the paper has no such table" in md
+    assert "| 16 min | 0.925 ± 0.035 |" in md  # 16/20 + 0.1 + mean of 0 and 0.05
+    _, csv_path = write_table(result, tmp_path, "evsteer-table learning_curve")
+    with open(csv_path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert {r["paper"] for r in rows} == {""} and len(rows) == 16
+    figure = learning_curve(result, tmp_path / "curve.png")
+    assert figure.stat().st_size > 10_000
 
 
 def test_seeds_and_overrides_multiply_and_replace_the_grid():

@@ -19,7 +19,7 @@ from pathlib import Path
 from mlflow.tracking import MlflowClient
 
 from evsteer.tables.aggregate import TableResult, collect
-from evsteer.tables.figures import figure6, figure7, figure8
+from evsteer.tables.figures import figure6, figure7, figure8, learning_curve
 from evsteer.tables.guard import LOCAL, Committed, comparison, coverage, keeps, read_committed
 from evsteer.tables.render import write_table
 from evsteer.tables.spec import compose_train, load_table_spec, table_names
@@ -66,6 +66,8 @@ def build_table(
         files.append(figure7(result, out / "fig7_rmse_vs_integration_time.png"))
     if result.runs and name == "table6":
         files.append(figure8(client, result, out / "fig8_training_loss_init.png"))
+    if result.runs and name == "learning_curve":
+        files.append(learning_curve(result, out / "fig_learning_curve.png"))
     return Built(result, files, kept)
 
 

@@ -1,4 +1,5 @@
-"""The paper's figures from the tracked runs: Fig. 6 and 7 from Table 1's sweep, Fig. 8 from Table 6's."""
+"""The paper's figures from the tracked runs: Fig. 6 and 7 from Table 1's sweep, Fig. 8 from Table 6's; and the
+learning curve of our own study of the default's size."""
 
 from __future__ import annotations
 
@@ -118,3 +119,22 @@ def figure8(client: MlflowClient, table6: TableResult, path: Path) -> Path:
     )
     ax.legend()
     return _save(fig, table6, path)
+
+
+def learning_curve(study: TableResult, path: Path) -> Path:
+    """Test EVA (mean ± std over seeds) and the linear probe's against minutes of driving, one line per input; the
+    minutes are the number each row label starts with."""
+    spec = study.spec
+    minutes = np.array([float(r.label.split()[0]) for r in spec.rows])
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for col in spec.columns:
+        cells = [study.cells[(r.key, col.key)] for r in spec.rows]
+        mean = np.array([np.nan if c.mean("eva") is None else c.mean("eva") for c in cells])
+        std = np.array([0.0 if c.std("eva") is None else c.std("eva") for c in cells])
+        line = ax.errorbar(minutes, mean, yerr=std, fmt="o-", capsize=3, label=f"{col.label} (ResNet18)")
+        probe = np.array([np.nan if c.mean("eva", "probe") is None else c.mean("eva", "probe") for c in cells])
+        ax.plot(minutes, probe, "x:", color=line[0].get_color(), label=f"{col.label} (linear probe)")
+    ax.set(xlabel="minutes of driving per subset", ylabel="test EVA", title=spec.title)
+    ax.set_xticks(minutes, [f"{m:g}" for m in minutes])
+    ax.legend()
+    return _save(fig, study, path)

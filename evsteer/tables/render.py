@@ -76,11 +76,13 @@ def header_lines(result: TableResult, command: str) -> list[str]:
         f"- Produced by: {', '.join(f'`{c}`' for c in result.tag_values('command')) or 'unknown'}",
         f"- Table written {dt.datetime.now(dt.UTC):%Y-%m-%d %H:%M} UTC by `{command}`",
     ]
-    if "synthetic" in kinds:
+    if "synthetic" in kinds and not result.spec.is_study:
         lines.append(
             "- These are numbers on synthetic recordings: they are not, and do not estimate, the paper's "
             "numbers on DDD17 (shown beside them for the ranking only)."
         )
+    if result.spec.is_study:
+        lines.append("- A study of ours: the paper has no such table.")
     return lines
 
 
@@ -89,28 +91,24 @@ def table_lines(result: TableResult) -> list[str]:
     spec = result.spec
     with_input = any(r.input for r in spec.rows)
     head = [spec.row_header] + (["Input"] if with_input else [])
+    paper = not spec.is_study
     for col in spec.columns:
         prefix = f"{col.label} " if len(spec.columns) > 1 else ""
-        head += [
-            f"{prefix}EVA (ours)",
-            f"{prefix}EVA train / probe",
-            f"{prefix}EVA (paper)",
-            f"{prefix}RMSE (ours)",
-            f"{prefix}RMSE (paper)",
-        ]
+        head += [f"{prefix}EVA (ours)", f"{prefix}EVA train / probe"]
+        head += (
+            [f"{prefix}EVA (paper)", f"{prefix}RMSE (ours)", f"{prefix}RMSE (paper)"] if paper else [f"{prefix}RMSE"]
+        )
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for row in spec.rows:
         cells = [row.label] + ([row.input or ""] if with_input else [])
         for col in spec.columns:
             ours = result.cells[(row.key, col.key)]
-            eva, rmse = spec.paper[(row.key, col.key)]
-            cells += [
-                _test_eva(ours),
-                _train_and_probe_eva(ours),
-                f"{eva:.3f}",
-                _metric(ours, "rmse_deg", 2),
-                f"{rmse:.2f}°",
-            ]
+            cells += [_test_eva(ours), _train_and_probe_eva(ours)]
+            if paper:
+                eva, rmse = spec.paper[(row.key, col.key)]
+                cells += [f"{eva:.3f}", _metric(ours, "rmse_deg", 2), f"{rmse:.2f}°"]
+            else:
+                cells.append(_metric(ours, "rmse_deg", 2))
         lines.append("| " + " | ".join(cells) + " |")
     if result.runs:
         lines += ["", probe_note(result)]
@@ -121,7 +119,9 @@ def table_lines(result: TableResult) -> list[str]:
 
 
 def title(result: TableResult) -> str:
-    """``Table N: <the paper's title>``."""
+    """``Table N: <the paper's title>``, or ``Study <name>: <title>`` for one of ours."""
+    if result.spec.is_study:
+        return f"Study {result.spec.name}: {result.spec.title}"
     return f"Table {result.spec.name.removeprefix('table')}: {result.spec.title}"
 
 
@@ -153,7 +153,7 @@ def write_table(result: TableResult, results_dir: Path, command: str) -> tuple[P
         )
         for (row, col), cell in result.cells.items():
             status = cell_status(cell)
-            for metric, paper in zip(("eva", "rmse_deg"), result.spec.paper[(row, col)]):
+            for metric, paper in zip(("eva", "rmse_deg"), result.spec.paper.get((row, col), ("", ""))):
                 writer.writerow(
                     [
                         result.spec.name,

@@ -1,4 +1,5 @@
-"""A paper table as the train config composes it with ``table=<name>``: its layout and the paper's published numbers.
+"""A paper table as the train config composes it with ``table=<name>``: its layout and the paper's published numbers
+(none for a study of ours, such as the learning curve).
 
 The tables are the Hydra ``table`` group, which the train config's search path finds in ``experiments/table/``
 (a name with a leading underscore is a base the tables share, not a table). The composed ``table`` node is also what
@@ -33,7 +34,12 @@ class TableSpec:
     row_header: str
     rows: tuple[Row, ...]
     columns: tuple[Row, ...]
-    paper: dict[tuple[str, str], tuple[float, float]]  # (row, column) -> (EVA, RMSE deg)
+    paper: dict[tuple[str, str], tuple[float, float]]  # (row, column) -> (EVA, RMSE deg); empty for a study
+
+    @property
+    def is_study(self) -> bool:
+        """A study of ours (``paper: null``), not one of the paper's tables: nothing published to compare with."""
+        return not self.paper
 
     @property
     def cells(self) -> list[tuple[str, str]]:
@@ -72,12 +78,12 @@ def load_table_spec(name: str) -> TableSpec:
     node = compose_train([f"table={name}"]).table
     paper = {
         (str(row), str(col)): (float(eva), float(rmse))
-        for row, cols in node.paper.items()
+        for row, cols in (node.paper or {}).items()
         for col, (eva, rmse) in cols.items()
     }
     rows = tuple(Row(str(r.key), str(r.label), r.get("input")) for r in node.rows)
     columns = tuple(Row(str(c.key), str(c.label)) for c in node.columns)
     missing = {(r.key, c.key) for r in rows for c in columns} - set(paper)
-    if missing:
+    if missing and node.paper is not None:
         raise ValueError(f"{name}: paper numbers missing for cells {sorted(missing)}")
     return TableSpec(str(node.name), str(node.title), str(node.row_header), rows, columns, paper)
