@@ -1,16 +1,18 @@
 # @package _global_
-# The budget of a 2-core CPU (run times in results/README.md): the full frame down-sampled to 64 x 86, 5 epochs of
-# at most 20 steps (3200 training samples), validation on at most 5 batches, the whole test split, and a higher
-# learning rate than the released code's to make up for the few steps.
+# The budget of a 2-core CPU (run times in results/README.md): the full frame down-sampled to 64 x 86, 6 epochs of
+# at most 25 steps (4800 training samples), validation on at most 5 batches, the whole test split, the training-split
+# EVA on a sample of 32 evaluation batches (2048 windows), and a higher learning rate than the released code's to
+# make up for the few steps.
 preparation:
   crop: {top: 2, left: 1, height: 256, width: 344}  # so that 64 x 86 is an exact 4 x 4 block sum of the sensor
   output_size: [64, 86]
 optimizer:
   lr: 1.0e-3
 trainer:
-  max_epochs: 5
-  limit_train_batches: 20
+  max_epochs: 6
+  limit_train_batches: 25
   limit_val_batches: 5
+  limit_predict_batches: 32
   log_every_n_steps: 5
 callbacks:
   early_stopping:

@@ -6,6 +6,7 @@ max_epochs: 100
 limit_train_batches: 2000   # the released code: epochs of at most 2000 steps
 limit_val_batches: 1.0
 limit_test_batches: 1.0
+limit_predict_batches: 1.0  # the training-split evaluation of the best checkpoint (the cpu preset samples it)
 deterministic: true
 log_every_n_steps: 50
 num_sanity_val_steps: 0

@@ -142,6 +142,7 @@ class SteeringDataModule(pl.LightningDataModule):
         return self._loader("test", self.eval_batch_size, shuffle=True, per_epoch=False)
 
     def train_eval_dataloader(self) -> DataLoader:
-        """The whole training split in order, without augmentation, in evaluation batches: the trained model's
-        training-split metrics (``Trainer.predict``)."""
-        return self._loader("train", self.eval_batch_size, shuffle=False, augment=False)
+        """The training split without augmentation, in evaluation batches in one fixed random order: the trained
+        model's training-split metrics (``Trainer.predict``; ``limit_predict_batches`` makes them a sample spread
+        over the whole split)."""
+        return self._loader("train", self.eval_batch_size, shuffle=True, per_epoch=False, augment=False)
