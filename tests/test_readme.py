@@ -30,8 +30,8 @@ CFG = " paths.root_dir={tmp} --cfg job"  # composes the config the command would
 HELP = " --help >/dev/null"
 TABLE = "command -v evsteer-reproduce >/dev/null && evsteer-train"  # a table's sweep: its config, composed
 TOOLS = (
-    "evsteer-inspect evsteer-calibrate evsteer-synth evsteer-prepare evsteer-probe evsteer-train evsteer-reproduce "
-    "evsteer-table pytest mlflow ruff"
+    "evsteer-inspect evsteer-calibrate evsteer-card evsteer-synth evsteer-prepare evsteer-probe evsteer-train "
+    "evsteer-reproduce evsteer-table pytest mlflow ruff"
 )
 
 # README command (its comment stripped) -> what is appended to make it light ...
@@ -43,6 +43,7 @@ APPEND = {
     'python -m pytest -m "not slow" -q': " -p no:cacheprovider --collect-only tests/test_common.py",
     "evsteer-inspect tests/data/davis346-street/davis346-street.aedat4": "",  # seconds, as printed
     "evsteer-calibrate": " --out {tmp} --step-us 4000",  # the real work at a coarser DVS step, out of results/
+    "evsteer-card": " dataset.size=smoke --out {tmp} --probe-seconds 1",  # the smoke dataset, 1 s probe drives
     **{
         f"python benchmarks/{name}.py": HELP for name in ("bench_decode", "bench_synth", "bench_prepare", "bench_train")
     },
@@ -56,6 +57,7 @@ REPLACE = {
     "model=resnet50" + CFG,
     "evsteer-reproduce table1": f"{TABLE} table=table1{CFG}",
     "evsteer-reproduce table3 seeds=3": f"{TABLE} table=table3 seed=2{CFG}",
+    "evsteer-reproduce learning_curve seeds=3": f"{TABLE} table=learning_curve seed=2{CFG}",
     # the SLURM launcher is a plugin installed apart (README, Scaling out): the rest of the config is composed
     "evsteer-reproduce table2 dataset=ddd17 preset=paper preparation=paper hydra/launcher=submitit_slurm": f"{TABLE} "
     f"table=table2 dataset=ddd17 preset=paper preparation=paper{CFG}",

@@ -11,17 +11,17 @@ defaults:
 
 _target_: evsteer.data.synthetic.SyntheticDataset
 name: synthetic
-size: default               # one of sizes: smoke (CI, seconds) or default (several recordings per subset)
+size: default               # one of sizes: smoke (CI, seconds) or default (14 minutes per subset)
 sizes:
   smoke:                    # CI: one short recording per lighting subset; the whole dataset takes seconds to make
-    seed: 0                 # dataset seed; recording i gets seed = seed * 1000 + i
+    seed: 0                 # dataset seed; recording i of subset j (SUBSETS order) gets seed * 1000 + 100 j + i
     seconds: 6.0            # length of each recording
     recordings_per_subset: 1
     conditions: [day, day_sun, evening, night]  # the subsets made, each under dataset.conditions.<subset>
-  default:                  # two 2-minute recordings per subset: the paper's alternating 40 s train / 20 s test
-    seed: 0                 # blocks give two of each per recording
-    seconds: 120.0
-    recordings_per_subset: 2
+  default:                  # seven 2-minute recordings per subset (14 minutes): results/learning_curve.md has not
+    seed: 0                 # flattened at 16 minutes for frames, and 7 x 4 recordings is what 20 minutes of
+    seconds: 120.0          # generation on 2 idle cores make (42.7 s a recording, two at a time); each recording
+    recordings_per_subset: 7  # gives the paper's alternating 40 s train / 20 s test blocks twice
     conditions: [day, day_sun, evening, night]
 root: ${paths.data_dir}/synthetic/${dataset.size}
 manifest: ${dataset.root}/manifest.csv

@@ -110,6 +110,16 @@ def split_measures(overrides: Sequence[str], subset: str) -> dict[str, float]:
     return out
 
 
+METHOD = (
+    "How: the windows and steering come from the prepared samples of each subset (the training config's split and "
+    "filters; validation and test keep every window). The sensor measures come from a probe drive per condition at "
+    f"{PROBE_KMH:g} km/h with traffic, over the road pixels no object hides. A road pixel is saturated where its "
+    "expected signal reaches the APS full well, below the noise floor where it is under the read noise. Marking "
+    "contrast is the 99th against the 50th percentile of the road: in frames in units of the APS noise at the "
+    "median (3 is barely visible), in events in units of the DVS threshold (the events one passing marking makes "
+    f"per pixel). Blur: the median exposure times the image speed of a road point {BLUR_DISTANCE_M:g} m ahead."
+)
+
 COLUMNS = (  # (key, header, format)
     ("minutes", "driving (min)", "{:.1f}"),
     ("train_windows", "train windows", "{:d}"),
@@ -158,7 +168,7 @@ def write_card(card: Mapping[str, Mapping[str, float]], out: Path, about: str) -
     ]
     for key, header, fmt in COLUMNS:
         lines.append(f"| {header} | " + " | ".join(fmt.format(card[s][key]) for s in subsets) + " |")
-    lines += ["", __doc__.split("\n\n")[1].replace("\n", " ").strip(), "", road_measures.__doc__.replace("\n    ", " ")]
+    lines += ["", METHOD]
     md = out / "dataset_card.md"
     md.write_text("\n".join(lines) + "\n")
     path = out / "dataset_card.csv"
@@ -181,7 +191,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         f"Dataset: synthetic, size `{cfg.dataset.size}`, generator version {GENERATOR_VERSION}; windows of "
         f"{WINDOW_MS} ms events after the split and filters of preparation `{cfg.preparation.name}`. Sensor "
         f"measures from a {args.probe_seconds:g} s probe drive per condition at {PROBE_KMH:g} km/h, with traffic. "
-        f"Made by `evsteer-card {' '.join(args.overrides)}`."
+        f"Made by `{' '.join(['evsteer-card', *args.overrides])}`."
     )
     for path in write_card(dataset_card(args.overrides, args.probe_seconds), args.out, about):
         print(path)
