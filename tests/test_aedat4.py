@@ -14,6 +14,7 @@ import pytest
 
 from evsteer.cli.inspect import main as inspect_main
 from evsteer.data.aedat4 import INSTALL_HINT, Aedat4Error, read_aedat4
+from evsteer.data.synthetic import load_condition
 from evsteer.data.synthetic.calibrate import calibrate, recommend, write_report
 from evsteer.data.synthetic.calibrate import main as calibrate_main
 
@@ -98,14 +99,16 @@ def test_calibration_measures_the_real_sensor_in_plausible_ranges(rows):
 
 def test_calibration_runs_the_emulator_and_recommends_values(rows, tmp_path):
     assert rows["events"].ours > 10_000 and 0.4 < rows["events_on"].ours < 0.6
-    assert 3.5 < rows["net_events_per_dlog"].ours < 6  # day threshold 0.2
-    assert 0.01 < rows["dvs_noise_rate"].ours < 0.04  # day leak 0.02 Hz + shot noise
+    day = load_condition("day").dvs
+    assert 0.8 / day.threshold < rows["net_events_per_dlog"].ours < 1.2 / day.threshold  # ~ 1 / threshold
+    assert 0.5 * day.leak_hz < rows["dvs_noise_rate"].ours < 2 * (day.leak_hz + day.shot_noise_hz)  # leak + shot
     assert 0 < rows["pixel_count_correlation"].real <= 1
     rec = recommend(list(rows.values()))
     assert set(rec) == {"dvs.threshold", "dvs.leak_hz", "dvs.shot_noise_hz", "aps.dynamic_range_db", "aps.gain_fpn"}
     assert 0.2 < rec["dvs.threshold"] < 0.6 and 0 < rec["dvs.leak_hz"] < 0.02 and 35 < rec["aps.dynamic_range_db"] < 55
     md, csv_path = write_report(list(rows.values()), rec, STREET, tmp_path, "day")
-    assert "| dvs.threshold | 0.2 |" in md.read_text() and csv_path.read_text().startswith("quantity,unit,real,ours")
+    assert f"| dvs.threshold | {day.threshold:g} |" in md.read_text()  # the value now beside the one that would match
+    assert csv_path.read_text().startswith("quantity,unit,real,ours")
 
 
 def test_calibrate_command_on_a_bad_file_exits_2(tmp_path, capsys):

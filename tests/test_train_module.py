@@ -107,9 +107,13 @@ def test_datamodule_mirrors_training_batches_only():
     np.testing.assert_allclose(batch["y_deg"].numpy(), -train.labels_deg[batch["index"].numpy()], rtol=1e-6)
     val = next(iter(datamodule.val_dataloader()))
     np.testing.assert_array_equal(val["x"].numpy(), data.split("val").images[val["index"].numpy()])
-    evaluated = next(iter(datamodule.train_eval_dataloader()))  # the training split's metrics: in order, unmirrored
-    np.testing.assert_array_equal(evaluated["index"].numpy(), np.arange(len(evaluated["index"])))
-    np.testing.assert_array_equal(evaluated["x"].numpy(), train.images[: len(evaluated["index"])])
+    # the training split's metrics: unmirrored, every sample once, in one fixed order (a limit takes a spread sample)
+    evaluated = list(datamodule.train_eval_dataloader())
+    order = np.concatenate([b["index"].numpy() for b in evaluated])
+    np.testing.assert_array_equal(np.sort(order), np.arange(len(train)))
+    np.testing.assert_array_equal(evaluated[0]["x"].numpy(), train.images[evaluated[0]["index"].numpy()])
+    again = np.concatenate([b["index"].numpy() for b in datamodule.train_eval_dataloader()])
+    np.testing.assert_array_equal(again, order)
 
 
 def fit(data, net, sequence_length=None, epochs=2):
