@@ -23,10 +23,11 @@ from evsteer.tables.spec import compose_job, compose_train
 from evsteer.training.tracking import run_tags
 
 TESTED = "test/rmse_deg"  # a run with this metric was trained and tested
-# Seconds per run with the cpu preset on 2 idle cores, from the table times in results/README.md ("Measured
-# times"): Table 1 (five ResNet50 runs a seed) ~80 s a run; Table 2 (three ResNet18 and three ResNet50 runs) leaves
-# ~40 s a ResNet18 run; Table 6 less its two ResNets leaves ~50 s for PilotNet and CNN-LSTM together, split evenly.
-MEASURED_CPU_SECONDS = {"resnet50": 80.0, "resnet18": 40.0, "pilotnet": 25.0, "cnn_lstm": 25.0}
+# Seconds per run with the cpu preset on 2 idle cores, on the default of generator version 4 (results/README.md):
+# ResNet50 ~215 s (Table 1 seed 0 from a fresh clone, its sample caches included), ResNet18 ~80 s (the learning
+# curve's 16-minute runs). PilotNet and CNN-LSTM are still the generator-2 times (Table 6 less its two ResNets, split
+# evenly), not yet measured again.
+MEASURED_CPU_SECONDS = {"resnet50": 215.0, "resnet18": 80.0, "pilotnet": 25.0, "cnn_lstm": 25.0}
 
 
 def sweep_jobs(args: Sequence[str]) -> list[list[str]]:
