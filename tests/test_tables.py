@@ -11,7 +11,7 @@ from mlflow.tracking import MlflowClient
 
 from evsteer.cli.reproduce import seed_override
 from evsteer.tables.aggregate import collect
-from evsteer.tables.estimate import estimate, job_tags
+from evsteer.tables.estimate import MEASURED_CPU_SECONDS, estimate, job_tags
 from evsteer.tables.estimate import sweep_jobs as estimate_jobs
 from evsteer.tables.figures import figure6, figure7, figure8, learning_curve, relative_error_by_angle
 from evsteer.tables.render import render_markdown, write_table
@@ -362,5 +362,6 @@ def test_the_estimate_counts_the_jobs_without_a_finished_run_and_times_them_from
     assert "4 runs in the grid, 3 to train, 1 already finished (a run of the same config)" in guess.describe()
     assert "3 x resnet50, 2.0 min each (mean of 1 finished resnet50 cpu runs in the store)" in guess.describe()
     measured = estimate(uri, ["table=table2", "model=resnet18", "modality=events"])  # no resnet18 run in the store
-    assert measured.duration() == "about 40 s" and "measured cpu-preset time" in measured.describe()
+    assert measured.duration() == f"about {MEASURED_CPU_SECONDS['resnet18']:.0f} s"
+    assert "measured cpu-preset time" in measured.describe()
     assert estimate(uri, ["table=table1", "preset=smoke", "modality.window_ms=10"]).duration() == "unknown"
