@@ -119,7 +119,8 @@ def init_weights(cfg: DictConfig) -> InitWeights:
 def training_split_metrics(
     trainer: pl.Trainer, module: SteeringRegressor, datamodule: SteeringDataModule
 ) -> dict[str, float]:
-    """The best checkpoint on the whole training split, without augmentation: ``train/rmse_deg``, ``train/eva``."""
+    """The best checkpoint on the training split, without augmentation (on a spread sample of it where the preset
+    sets ``limit_predict_batches``): ``train/rmse_deg``, ``train/eva``."""
     batches = trainer.predict(module, dataloaders=datamodule.train_eval_dataloader(), ckpt_path="best")
     truth, prediction = (np.concatenate([b[key] for b in batches]) for key in ("truth_deg", "prediction_deg"))
     return {f"train/{name}": value for name, value in steering_metrics(truth, prediction).items()}

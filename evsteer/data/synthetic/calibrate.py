@@ -141,9 +141,7 @@ def emulate_dvs(log_frames: np.ndarray, frame_t: np.ndarray, cond: Condition, st
     """Our DVS driven by log intensity interpolated linearly between the frame times (events, time-sorted)."""
     knee = cond.dvs.knee
     rng = np.random.default_rng(seed)
-    sensor = DvsSensor(cond.dvs, rng, np.exp(log_frames[0]).ravel(), float(frame_t[0]))
-    # steady state of a sensor that has run with leak: references spread over a whole ON threshold below the level
-    sensor.base = sensor.lp - rng.uniform(0, 1, sensor.lp.shape).astype(np.float32) * sensor.theta_on
+    sensor = DvsSensor(cond.dvs, rng, np.exp(log_frames[0]).ravel(), float(frame_t[0]))  # in the steady state of leak
     events = []
     for i in range(len(frame_t) - 1):
         t0, t1 = float(frame_t[i]), float(frame_t[i + 1])

@@ -85,7 +85,7 @@ def make_traffic(
     lead_gap = MIN_GAP + headway * traj.v + (1 - present) * AWAY
     # oncoming cars: Poisson along the road ahead of where each will meet us
     reach = road.s[-1] + 30.0 * seconds
-    gap = max(float(np.mean(road.oncoming_gap[road.oncoming_gap > 0])) if road.oncoming_gap.any() else 0.0, 0.0)
+    gap = float(road.oncoming_gap[road.oncoming_gap > 0].mean()) if road.oncoming_gap.any() else 0.0
     count = int(rng.poisson(reach / gap)) if gap and enabled else 0
     s0 = np.sort(rng.uniform(0, reach, count))
     speed = road.cruise_kmh[road.index(np.minimum(s0, road.s[-1]))] / 3.6 * rng.uniform(0.8, 1.1, count)
