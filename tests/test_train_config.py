@@ -32,16 +32,19 @@ def options(group):
     return sorted(p.stem for p in (CONF_DIR / group).glob("*.yaml"))
 
 
+def leaves(node, prefix=""):
+    """Dotted key -> value of a nested dict's leaves, interpolations left as written."""
+    flat = {}
+    for key, value in node.items():
+        flat.update(leaves(value, f"{prefix}{key}.") if isinstance(value, dict) else {f"{prefix}{key}": value})
+    return flat
+
+
 def own_values(group, option):
     """Dotted key -> value of what an option file sets itself (its defaults list left out)."""
     node = OmegaConf.to_container(OmegaConf.load(CONF_DIR / group / f"{option}.yaml"))
     node.pop("defaults", None)
-
-    def leaves(d, prefix=""):
-        for key, value in d.items():
-            yield from leaves(value, f"{prefix}{key}.") if isinstance(value, dict) else [(f"{prefix}{key}", value)]
-
-    return dict(leaves(node))
+    return leaves(node)
 
 
 @pytest.mark.parametrize("group, option", [(g, o) for g in GROUPS for o in options(g)])
@@ -67,10 +70,10 @@ def test_each_option_of_a_group_has_its_own_mark(group):
 @pytest.mark.parametrize("preset", options("preset"))
 def test_what_a_preset_sets_wins_over_the_groups_it_tunes(preset):
     own = own_values("preset", preset)
-    cfg = compose_train([f"preset={preset}"])
-    assert {key: OmegaConf.select(cfg, key) for key in own} == own
-    without = compose_train(["~preset"])
-    assert any(OmegaConf.select(without, key) != value for key, value in own.items())  # it does change something
+    composed = leaves(OmegaConf.to_container(compose_train([f"preset={preset}"]), resolve=False))
+    assert {key: composed[key] for key in own} == own
+    without = leaves(OmegaConf.to_container(compose_train(["~preset"]), resolve=False))
+    assert any(without.get(key) != value for key, value in own.items())  # it does change something
 
 
 def test_groups_have_the_issue_options():

@@ -1,8 +1,8 @@
 # @package _global_
 # The budget of a 2-core CPU (run times in results/README.md): the full frame down-sampled to 64 x 86, 6 epochs of
 # at most 25 steps (4800 training samples), validation on at most 5 batches, the whole test split, the training-split
-# EVA on a sample of 32 evaluation batches (2048 windows), and a higher learning rate than the released code's to
-# make up for the few steps.
+# EVA on a sample of 32 evaluation batches (2048 windows), a higher learning rate than the released code's to make
+# up for the few steps, and no early stop (the best validation checkpoint is tested).
 preparation:
   crop: {top: 2, left: 1, height: 256, width: 344}  # so that 64 x 86 is an exact 4 x 4 block sum of the sensor
   output_size: [64, 86]
@@ -16,4 +16,5 @@ trainer:
   log_every_n_steps: 5
 callbacks:
   early_stopping:
-    patience: 3
+    patience: ${trainer.max_epochs}  # never stops inside the budget: the validation RMSE still falls at epoch 6,
+                                     # and a stop after three flat epochs kept an untrained epoch-0 checkpoint
