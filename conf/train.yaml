@@ -37,6 +37,7 @@ scheduler:
   lr_lambda:
     _target_: evsteer.training.module.InverseTimeDecay
     decay: 1.0e-4
+    warmup_steps: 0         # linear ramp of the lr over the first steps (none in the released code)
 scheduler_interval: step
 
 # The linear probe fitted beside every run (and alone by evsteer-probe): ridge regression on the same prepared

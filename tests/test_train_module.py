@@ -29,6 +29,29 @@ def test_inverse_time_decay_is_keras_decay():
     assert optimizer.param_groups[0]["lr"] == pytest.approx(1e-4 / (1 + 1e-4 * 100))
 
 
+def lr_sequence(make_scheduler, steps):
+    optimizer = torch.optim.Adam(torch.nn.Linear(1, 1).parameters(), lr=1e-3)
+    scheduler = make_scheduler(optimizer)
+    lrs = []
+    for _ in range(steps):
+        lrs.append(optimizer.param_groups[0]["lr"])
+        optimizer.step()
+        scheduler.step()
+    return lrs
+
+
+def test_warmup_ramps_as_torch_linear_lr_then_decays():
+    warmup = 25
+    ours = lr_sequence(lambda o: torch.optim.lr_scheduler.LambdaLR(o, InverseTimeDecay(0.0, warmup)), 60)
+    torch_ramp = lr_sequence(lambda o: torch.optim.lr_scheduler.LinearLR(o, 1 / warmup, 1.0, warmup - 1), 60)
+    assert ours == pytest.approx(torch_ramp, rel=1e-12)
+    assert ours[0] == pytest.approx(1e-3 / warmup) and ours[warmup - 1] == pytest.approx(1e-3)
+    decayed = InverseTimeDecay(1e-4, warmup)
+    assert decayed(10_000) == pytest.approx(0.5) and decayed(0) == pytest.approx(1 / warmup)
+    with pytest.raises(ValueError, match="warmup_steps must be >= 0"):
+        InverseTimeDecay(1e-4, -1)
+
+
 def test_hard_mining_k_schedule_and_loss():
     loss = HardMiningMSELoss(k_max=32, k_min=10, start_epoch=30, tau=30)
     assert loss.k(0) == loss.k(30) == 32

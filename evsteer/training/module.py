@@ -15,13 +15,19 @@ from evsteer.metrics import steering_metrics
 
 
 class InverseTimeDecay:
-    """Keras' ``decay`` argument as an ``LambdaLR`` factor: lr = lr_0 / (1 + decay * step) (the released code)."""
+    """Keras' ``decay`` argument as an ``LambdaLR`` factor: lr = lr_0 / (1 + decay * step) (the released code),
+    optionally ramped up linearly over the first ``warmup_steps`` steps, so that the first Adam steps of a
+    randomly initialised network do not throw its outputs far off the label range."""
 
-    def __init__(self, decay: float) -> None:
+    def __init__(self, decay: float, warmup_steps: int = 0) -> None:
+        if warmup_steps < 0:
+            raise ValueError(f"scheduler.lr_lambda.warmup_steps must be >= 0, got {warmup_steps}")
         self.decay = decay
+        self.warmup_steps = warmup_steps
 
     def __call__(self, step: int) -> float:
-        return 1.0 / (1.0 + self.decay * step)
+        ramp = min(1.0, (step + 1) / self.warmup_steps) if self.warmup_steps else 1.0
+        return ramp / (1.0 + self.decay * step)
 
 
 class MSELoss(nn.Module):
