@@ -16,21 +16,9 @@ from evsteer.training.module import HardMiningMSELoss, InverseTimeDecay, MSELoss
 torch.set_num_threads(1)
 
 
-def test_inverse_time_decay_is_keras_decay():
-    schedule = InverseTimeDecay(1e-4)
-    assert schedule(0) == 1.0
-    assert schedule(10_000) == pytest.approx(0.5)
-    net = torch.nn.Linear(1, 1)
-    optimizer = torch.optim.Adam(net.parameters(), lr=1e-4)
-    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, schedule)
-    for _ in range(100):
-        optimizer.step()
-        scheduler.step()
-    assert optimizer.param_groups[0]["lr"] == pytest.approx(1e-4 / (1 + 1e-4 * 100))
-
-
-def lr_sequence(make_scheduler, steps):
-    optimizer = torch.optim.Adam(torch.nn.Linear(1, 1).parameters(), lr=1e-3)
+def lr_sequence(make_scheduler, steps, lr=1e-3):
+    """The learning rate of each of the first ``steps`` optimiser steps under a scheduler."""
+    optimizer = torch.optim.Adam(torch.nn.Linear(1, 1).parameters(), lr=lr)
     scheduler = make_scheduler(optimizer)
     lrs = []
     for _ in range(steps):
@@ -38,6 +26,14 @@ def lr_sequence(make_scheduler, steps):
         optimizer.step()
         scheduler.step()
     return lrs
+
+
+def test_inverse_time_decay_is_keras_decay():
+    schedule = InverseTimeDecay(1e-4)
+    assert schedule(0) == 1.0
+    assert schedule(10_000) == pytest.approx(0.5)
+    lrs = lr_sequence(lambda o: torch.optim.lr_scheduler.LambdaLR(o, schedule), 101, lr=1e-4)
+    assert lrs[100] == pytest.approx(1e-4 / (1 + 1e-4 * 100))
 
 
 def test_warmup_ramps_as_torch_linear_lr_then_decays():
