@@ -78,6 +78,17 @@ def test_pilotnet_layers_and_small_input_error():
         PilotNet((1, 32, 43))
 
 
+@pytest.mark.parametrize("batch_norm", [True, False])
+def test_pilotnet_trunk_batch_norm_option(batch_norm):
+    layers = list(PilotNet((1, 64, 86), batch_norm=batch_norm).features)
+    kinds = [type(m).__name__ for m in layers]
+    block = ["Conv2d", "BatchNorm2d", "ReLU"] if batch_norm else ["Conv2d", "ReLU"]
+    assert kinds == block * 5
+    assert all((c.bias is None) == batch_norm for c in layers if isinstance(c, torch.nn.Conv2d))
+    lstm_trunk = CNNLSTM((1, 64, 86), batch_norm=batch_norm).encoder[0]
+    assert [type(m).__name__ for m in lstm_trunk] == kinds
+
+
 @pytest.mark.parametrize("arch, in_channels", [("resnet18", 2), ("resnet18", 1), ("resnet50", 2)])
 def test_imagenet_conversion_from_a_local_state_dict(tmp_path, arch, in_channels):
     torch.manual_seed(1)

@@ -6,3 +6,4 @@ sequence_length: 5          # consecutive windows per sample, the last one being
 net:
   _target_: evsteer.models.CNNLSTM
   hidden_size: 64
+  batch_norm: true          # after each convolution: without it 150 cpu-recipe steps stay near a constant output

@@ -5,3 +5,4 @@ min_input_px: 61            # its unpadded convolutions need at least 61 x 61 pi
 sequence_length: null
 net:
   _target_: evsteer.models.PilotNet
+  batch_norm: true          # after each convolution: without it 150 cpu-recipe steps stay near a constant output
