@@ -25,9 +25,9 @@ from evsteer.training.tracking import run_tags
 TESTED = "test/rmse_deg"  # a run with this metric was trained and tested
 # Seconds per run with the cpu preset on 2 idle cores, on the default of generator version 4 (results/README.md):
 # ResNet50 ~222 s (the mean of Table 1's 15 runs at 3c7015f: 354 s at 10 ms down to 154 s at 200 ms, the test split
-# growing with 1/T), ResNet18 ~80 s (the learning curve's 16-minute runs). PilotNet and CNN-LSTM are still the
-# generator-2 times (Table 6 less its two ResNets, split evenly), not yet measured again.
-MEASURED_CPU_SECONDS = {"resnet50": 222.0, "resnet18": 80.0, "pilotnet": 25.0, "cnn_lstm": 25.0}
+# growing with 1/T), ResNet18 ~80 s (the learning curve's 16-minute runs), PilotNet ~33 s and CNN-LSTM ~89 s (Table 6
+# at a4c7dba, whose test split is the whole dataset's).
+MEASURED_CPU_SECONDS = {"resnet50": 222.0, "resnet18": 80.0, "pilotnet": 33.0, "cnn_lstm": 89.0}
 
 
 def sweep_jobs(args: Sequence[str]) -> list[list[str]]:
