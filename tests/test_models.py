@@ -3,9 +3,11 @@ import urllib.error
 import pytest
 import torch
 import torchvision
+from hydra.utils import instantiate
 
 from evsteer.models import CNNLSTM, ImageNetWeightsError, PilotNet, SteeringResNet, load_imagenet_state_dict
 from evsteer.models.resnet import adapt_first_conv
+from evsteer.tables.spec import compose_job
 
 torch.set_num_threads(1)
 
@@ -130,3 +132,17 @@ def test_missing_weights_say_how_to_provide_them(monkeypatch, tmp_path):
     torch.save({"something": torch.zeros(1)}, bad)
     with pytest.raises(ImageNetWeightsError, match="bad.pth: not a torchvision resnet18 state dict"):
         load_imagenet_state_dict("resnet18", bad)
+
+
+@pytest.mark.parametrize(
+    "arm, override, has_batch_norm",
+    [
+        ("bojarski", [], True),
+        ("cnn_lstm", [], True),
+        ("bojarski", ["model.net.batch_norm=false"], False),
+    ],
+)
+def test_the_baselines_config_builds_them_batch_normalised(arm, override, has_batch_norm):
+    cfg = compose_job(["preset=cpu", f"+arm={arm}", *override])
+    net = instantiate(cfg.model.net, input_shape=(1, *cfg.preparation.output_size))
+    assert any(isinstance(m, torch.nn.BatchNorm2d) for m in net.modules()) == has_batch_norm
