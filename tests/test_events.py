@@ -6,7 +6,18 @@ import numpy as np
 import pytest
 
 from evsteer.data.ddd17 import EVENT_DTYPE
-from evsteer.data.events import event_histograms, linear_index, scale_counts
+from evsteer.data.events import event_histograms, scale_counts
+
+
+def bincount_histograms(events: np.ndarray, t_edges, height: int = 260, width: int = 346) -> np.ndarray:
+    """The NumPy reference: one np.bincount per window on the intp index (ON plane first), saturated at 65535."""
+    bounds = np.searchsorted(events["t"], t_edges)
+    out = np.zeros((len(t_edges) - 1, 2 * height * width), np.int64)
+    for k in range(len(t_edges) - 1):
+        w = events[bounds[k] : bounds[k + 1]]
+        index = (1 - w["p"].astype(np.intp)) * height * width + w["y"].astype(np.intp) * width + w["x"]
+        out[k] = np.bincount(index, minlength=2 * height * width)
+    return np.minimum(out, 65535).astype(np.uint16).reshape(-1, 2, height, width)
 
 
 def events_of(rows) -> np.ndarray:
@@ -55,7 +66,6 @@ def test_large_coordinates_do_not_wrap():
     ev = events_of([(0, 345, 259, 0), (1, 345, 259, 1), (2, 200, 200, 1)])
     h = event_histograms(ev, [0, 10])
     assert h[0, 1, 259, 345] == 1 and h[0, 0, 259, 345] == 1 and h[0, 0, 200, 200] == 1
-    assert linear_index(ev, 260, 346).dtype == np.intp
 
 
 def test_counts_saturate_at_uint16_max():
@@ -96,13 +106,41 @@ def test_equals_tonic_to_frame(make_events, window_us):
     assert ours.sum() > 0
 
 
+@pytest.mark.parametrize(
+    "n_events, seconds, window_us", [(200_000, 1.0, 1_000_000), (300_000, 1.0, 50_000), (5_000, 0.0005, 7)]
+)
+def test_equals_the_numpy_bincount_reference(make_events, n_events, seconds, window_us):
+    """Random events, windows with edges on event times, at the sensor's last row and column, and empty ones."""
+    ev = make_events(n_events, 1_000_000, seconds, seed=n_events)
+    ev["x"][::97], ev["y"][::89] = 345, 259
+    regular = np.arange(ev["t"][10], ev["t"][-1] + window_us, window_us)
+    edges = np.concatenate([[ev["t"][0] - 5, ev["t"][10]], regular])
+    ours = event_histograms(ev, edges)
+    np.testing.assert_array_equal(ours, bincount_histograms(ev, edges))
+    assert ours[0].sum() == np.searchsorted(ev["t"], ev["t"][10]) and ours[1].sum() == 0
+    assert ours.sum() == np.count_nonzero(ev["t"] < edges[-1])
+
+
 @pytest.mark.parametrize("field, value", [("x", 400), ("y", 300), ("p", 2)])
 def test_events_off_the_sensor_raise_instead_of_landing_elsewhere(field, value):
     ev = np.zeros(3, EVENT_DTYPE)
     ev["t"] = [0, 1, 2]
     ev[field][1] = value
-    with pytest.raises(ValueError, match="outside the 346 x 260 sensor"):
+    with pytest.raises(ValueError, match=rf"outside the 346 x 260 sensor .*\(event 1: .*{field}={value}"):
         event_histograms(ev, np.array([0, 10]))
+
+
+def test_other_field_orders_and_signed_coordinates():
+    """tonic's own layout (x, y, t, p with signed coordinates) counts the same, and a negative x raises."""
+    tonic_dtype = np.dtype([("x", "<i2"), ("y", "<i2"), ("t", "<i8"), ("p", "<i1")])
+    ev = events_of([(1, 9, 4, 1), (2, 345, 259, 0), (3, 345, 259, 0)])
+    signed = np.empty(len(ev), tonic_dtype)
+    for field in "txyp":
+        signed[field] = ev[field]
+    np.testing.assert_array_equal(event_histograms(signed, [0, 10]), event_histograms(ev, [0, 10]))
+    signed["x"][2] = -1
+    with pytest.raises(ValueError, match=r"\(event 2: x=-1, y=259, p=0\)"):
+        event_histograms(signed, [0, 10])
 
 
 def test_scale_counts_linear_and_log():

@@ -2,35 +2,52 @@
 
 from __future__ import annotations
 
-from bisect import bisect_left
-
 import numpy as np
+from numba import njit
 
 from evsteer.common import SENSOR_HEIGHT, SENSOR_WIDTH
 
 COUNT_MAX = np.iinfo(np.uint16).max
-INDEX_CHUNK = 32_768  # events whose index is built at once: the temporaries stay in the L2 cache
 
 
-def linear_index(events: np.ndarray, height: int, width: int, out: np.ndarray | None = None) -> np.ndarray:
-    """intp index ``(1 - p) * H * W + y * W + x`` of each event (ON plane first), built chunk by chunk in intp
-    (into ``out`` when given, so a caller can reuse one buffer).
+@njit(cache=True, nogil=True)
+def _first_at_or_after(events, t, lo: int) -> int:
+    """Index of the first event from ``lo`` on with ``events[i].t >= t`` (binary search on the record field: a
+    ``np.searchsorted`` on ``events["t"]`` would copy the strided field whole)."""
+    hi = len(events)
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if events[mid].t < t:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
 
-    Casting to intp before multiplying matters: ``y`` is uint16 and ``y * 346`` would wrap silently.
-    """
+
+@njit(cache=True, nogil=True)
+def _count_windows(events, t_edges, out, width: int, height: int) -> int:
+    """Zero ``out[k]`` and count the events of window k (``t_edges[k] <= t < t_edges[k + 1]``) into it (uint16,
+    ON plane first, saturating) in one pass that checks, indexes and counts each event; returns the index of the
+    first event off the ``width`` x ``height`` sensor or with a polarity other than 0/1, else -1.
+
+    Reading the records in place beats three strided field views by half, and zeroing each window just before it is
+    counted leaves it in the cache where a fresh ``np.zeros`` page would miss on every event."""
     plane = height * width
-    index = np.empty(len(events), np.intp) if out is None else out[: len(events)]
-    scratch = np.empty(min(INDEX_CHUNK, len(events)), np.intp)
-    p, y, x = events["p"], events["y"], events["x"]
-    for start in range(0, len(events), INDEX_CHUNK):
-        stop = min(start + INDEX_CHUNK, len(events))
-        part, tmp = index[start:stop], scratch[: stop - start]
-        np.multiply(p[start:stop], -plane, out=part, dtype=np.intp)
-        part += plane
-        np.multiply(y[start:stop], width, out=tmp, dtype=np.intp)
-        part += tmp
-        part += x[start:stop]
-    return index
+    hi = _first_at_or_after(events, t_edges[0], 0)
+    for k in range(len(t_edges) - 1):
+        lo, hi = hi, _first_at_or_after(events, t_edges[k + 1], hi)
+        row = out[k]
+        row[:] = 0
+        for i in range(lo, hi):
+            event = events[i]
+            x, y, p = np.intp(event.x), np.intp(event.y), np.intp(event.p)
+            if x < 0 or x >= width or y < 0 or y >= height or p < 0 or p > 1:
+                return i
+            index = (1 - p) * plane + y * width + x
+            count = row[index]
+            if count < COUNT_MAX:
+                row[index] = count + 1
+    return -1
 
 
 def event_histograms(
@@ -40,8 +57,8 @@ def event_histograms(
 
     ``events``: time-sorted structured array with fields ``t``, ``x``, ``y``, ``p`` (p = 1 ON, 0 OFF) and
     coordinates on the sensor (as the reader returns them). Returns uint16 ``(len(t_edges) - 1, 2, height, width)``;
-    channel 0 = ON, channel 1 = OFF (two histograms, no cancellation); counts above 65535 saturate. Windows are
-    slices found by ``searchsorted``, each counted by one ``np.bincount`` on the intp linear index.
+    channel 0 = ON, channel 1 = OFF (two histograms, no cancellation); counts above 65535 saturate. One fused pass
+    over the events of all windows (``_count_windows``).
     """
     t_edges = np.asarray(t_edges, np.int64)
     if t_edges.ndim != 1 or len(t_edges) < 1:
@@ -49,28 +66,16 @@ def event_histograms(
     if np.any(np.diff(t_edges) < 0):
         raise ValueError("t_edges must be non-decreasing")
     n_windows = len(t_edges) - 1
-    plane = height * width
-    out = np.zeros((n_windows, 2, height, width), np.uint16)
     if n_windows == 0 or len(events) == 0:
-        return out
-    times = events["t"]  # a strided field: bisect probes it in place, np.searchsorted would copy it whole
-    bounds = np.empty(len(t_edges), np.intp)
-    lo = 0
-    for k, edge in enumerate(t_edges.tolist()):
-        bounds[k] = lo = bisect_left(times, edge, lo)
-    buffer = np.empty(int(np.diff(bounds).max()), np.intp)  # reused by every window (fresh pages are slow)
-    flat = out.reshape(n_windows, 2 * plane)
-    for k in range(n_windows):
-        lo, hi = bounds[k], bounds[k + 1]
-        if hi == lo:
-            continue
-        window = events[lo:hi]
-        if window["x"].max() >= width or window["y"].max() >= height or window["p"].max() > 1:
-            raise ValueError(f"events outside the {width} x {height} sensor or with polarity other than 0/1")
-        counts = np.bincount(linear_index(window, height, width, buffer), minlength=2 * plane)
-        if hi - lo > COUNT_MAX:
-            np.minimum(counts, COUNT_MAX, out=counts)
-        flat[k] = counts
+        return np.zeros((n_windows, 2, height, width), np.uint16)
+    out = np.empty((n_windows, 2, height, width), np.uint16)
+    bad = _count_windows(events, t_edges, out.reshape(n_windows, 2 * height * width), width, height)
+    if bad >= 0:
+        x, y, p = (int(events[f][bad]) for f in "xyp")
+        raise ValueError(
+            f"events outside the {width} x {height} sensor or with polarity other than 0/1 "
+            f"(event {bad}: x={x}, y={y}, p={p})"
+        )
     return out
 
 
