@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from evsteer.data.ddd17 import EVENT_DTYPE
-from evsteer.data.events import event_histograms, scale_counts
+from evsteer.data.events import binned_event_histograms, event_histograms, scale_counts
+from evsteer.data.frames import crop, sum_resize, to_uint16
 
 
 def bincount_histograms(events: np.ndarray, t_edges, height: int = 260, width: int = 346) -> np.ndarray:
@@ -141,6 +142,36 @@ def test_other_field_orders_and_signed_coordinates():
     signed["x"][2] = -1
     with pytest.raises(ValueError, match=r"\(event 2: x=-1, y=259, p=0\)"):
         event_histograms(signed, [0, 10])
+
+
+@pytest.mark.parametrize(
+    "box, size",
+    [(None, (130, 173)), (None, (260, 346)), ((0, 73, 200, 200), (200, 200)), ((10, 6, 240, 340), (60, 85))],
+)
+def test_binned_histograms_equal_crop_then_sum(make_events, box, size):
+    """Counting straight into the output cells equals the full histograms cropped and block-summed, for 2 x 2, 1 x 1
+    and 4 x 4 blocks, with and without a crop, and a dense pixel among them."""
+    ev = make_events(100_000, 1_000_000, 0.2, seed=3)
+    ev["x"][::50], ev["y"][::50], ev["p"][::50] = 100, 120, 1  # 2,000 events on one pixel
+    edges = np.array([ev["t"][0], ev["t"][40_000], ev["t"][-1] + 1])
+    full = event_histograms(ev, edges)
+    ours = binned_event_histograms(ev, edges, box, size)
+    np.testing.assert_array_equal(ours, to_uint16(sum_resize(crop(full, box), size)))
+    assert ours.dtype == np.uint16 and ours.shape == (2, 2, *size)
+
+
+def test_binned_histograms_saturate_per_cell():
+    ev = events_of([(t, t % 2, 0, 1) for t in range(70_000)])  # 35,000 events on each of two pixels of one cell
+    assert binned_event_histograms(ev, [0, 70_000], None, (130, 173))[0, 0, 0, 0] == 65535
+
+
+@pytest.mark.parametrize(
+    "box, size, message",
+    [(None, (100, 173), "100 x 173 does not divide the 260 x 346 crop"), ((0, 300, 10, 100), (10, 10), "not fit")],
+)
+def test_binned_histograms_reject_what_they_cannot_bin(box, size, message):
+    with pytest.raises(ValueError, match=message):
+        binned_event_histograms(events_of([(0, 1, 1, 1)]), [0, 10], box, size)
 
 
 def test_scale_counts_linear_and_log():

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from evsteer.data.labels import interpolate_signal, window_labels
-from evsteer.data.representations.event_counts import HIST_BINS, percentile_from_hist
+from evsteer.data.representations.event_counts import HIST_BINS, percentile_from_hist, value_histograms
 from evsteer.data.split import LabelNormalizer, SampleFilter, alternating_sequences, choose_validation, near_boundary
 
 
@@ -102,3 +102,12 @@ def test_percentile_from_value_histogram(scale):
     for q in (50.0, 99.0, 99.98):
         expected = np.percentile(values[values > 0], q)
         assert percentile_from_hist(hist, q, lambda: overflow) == pytest.approx(expected)
+
+
+def test_value_histograms_equal_bincount():
+    counts = np.random.default_rng(0).poisson(0.8, (5, 2, 13, 7)).astype(np.uint16)
+    counts[1, 0, :2] = [[255, 256, 300, 65535, 0, 1, 254]] * 2
+    expected = [[np.bincount(np.minimum(c.ravel(), HIST_BINS - 1), minlength=HIST_BINS) for c in w] for w in counts]
+    hist = value_histograms(counts)
+    assert hist.dtype == np.uint32
+    np.testing.assert_array_equal(hist, expected)

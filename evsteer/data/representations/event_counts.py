@@ -11,18 +11,56 @@ from typing import TYPE_CHECKING, ClassVar
 
 import h5py
 import numpy as np
+from numba import njit
 
-from evsteer.data.events import EVENT_SCALINGS, event_histograms, scale_counts
+from evsteer.common import SENSOR_HEIGHT, SENSOR_WIDTH
+from evsteer.data.events import EVENT_SCALINGS, binned_event_histograms, event_histograms, scale_counts
 from evsteer.data.frames import crop, sum_resize, to_uint16
 from evsteer.data.representations.base import Representation
-from evsteer.data.settings import one_of, positive
+from evsteer.data.settings import RecordingSpec, one_of, positive
 
 if TYPE_CHECKING:
     from evsteer.data.cache import WindowGrid
     from evsteer.data.ddd17 import Recording
-    from evsteer.data.settings import RecordingSpec
 
 HIST_BINS = 256  # per-window histogram of count values 0..254, last bin = 255 and above (for the percentile clip)
+
+
+@njit(cache=True, nogil=True)
+def value_histograms(counts: np.ndarray) -> np.ndarray:
+    """uint32 (n, 2, HIST_BINS): how many pixels of each window and polarity hold each count value (last bin: that
+    value and above), in one pass over ``counts`` (n, 2, h, w). Four partial histograms, filled in turn, break the
+    chain of increments of one bin (most pixels hold 0): twice as fast as one."""
+    n, planes = counts.shape[0], counts.shape[1]
+    flat = counts.reshape(n, planes, -1)
+    hist = np.zeros((n, planes, HIST_BINS), np.uint32)
+    partial = np.zeros((4, HIST_BINS), np.uint32)
+    for k in range(n):
+        for c in range(planes):
+            values = flat[k, c]
+            partial[:] = 0
+            whole = len(values) - len(values) % 4
+            for i in range(0, whole, 4):
+                partial[0, min(values[i], HIST_BINS - 1)] += 1
+                partial[1, min(values[i + 1], HIST_BINS - 1)] += 1
+                partial[2, min(values[i + 2], HIST_BINS - 1)] += 1
+                partial[3, min(values[i + 3], HIST_BINS - 1)] += 1
+            for i in range(whole, len(values)):
+                partial[0, min(values[i], HIST_BINS - 1)] += 1
+            for b in range(HIST_BINS):
+                hist[k, c, b] = partial[0, b] + partial[1, b] + partial[2, b] + partial[3, b]
+    return hist
+
+
+def window_counts(events: np.ndarray, t_edges: np.ndarray, spec: RecordingSpec) -> np.ndarray:
+    """uint16 (n, 2, *output_size): the cropped, down-summed counts of each window; counted straight into the
+    output cells when the output size divides the crop, else through full-resolution histograms."""
+    box = spec.crop
+    crop_h, crop_w = (SENSOR_HEIGHT, SENSOR_WIDTH) if box is None else (int(box[2]), int(box[3]))
+    out_h, out_w = spec.output_size
+    if crop_h % out_h == 0 and crop_w % out_w == 0:
+        return binned_event_histograms(events, t_edges, box, spec.output_size)
+    return to_uint16(sum_resize(crop(event_histograms(events, t_edges), box), spec.output_size))
 
 
 def percentile_from_hist(hist: np.ndarray, q: float, overflow_values: Callable[[], np.ndarray]) -> float:
@@ -103,16 +141,14 @@ class EventCounts(Representation):
             for block in range(start, stop, spec.chunk_windows):  # one HDF5 chunk at a time: small, cache-resident
                 end = min(block + spec.chunk_windows, stop)
                 t1 = time.perf_counter()
-                full = event_histograms(events, grid.edge(np.arange(block, end + 1, dtype=np.int64)))
+                counts = window_counts(events, grid.edge(np.arange(block, end + 1, dtype=np.int64)), spec)
                 t2 = time.perf_counter()
-                counts = to_uint16(sum_resize(crop(full, spec.crop), spec.output_size))
-                values = np.minimum(counts, HIST_BINS - 1).reshape(end - block, 2, -1)
-                value_hist = np.stack([[np.bincount(v, minlength=HIST_BINS) for v in w] for w in values])
+                value_hist = value_histograms(counts)
                 t3 = time.perf_counter()
                 counts_ds[block:end] = counts
                 hist_ds[block:end] = value_hist
                 timing["histogram"] += t2 - t1
-                timing["resize"] += t3 - t2
+                timing["value_hist"] += t3 - t2
                 timing["write"] += time.perf_counter() - t3
 
     def input_rows(self, f: h5py.File) -> np.ndarray:
