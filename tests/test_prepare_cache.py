@@ -153,3 +153,20 @@ def test_evsteer_prepare_cli(dataset, tmp_path):
     done = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp_path, timeout=120)
     assert done.returncode == 0, done.stderr
     assert len(list(cache.glob("*.h5"))) == 2 and "n_samples" in done.stderr + done.stdout
+
+
+@pytest.mark.parametrize("compression", ["lzf", "none", "gzip"])
+def test_cache_compressions_give_the_same_samples(dataset, compression):
+    """The default Blosc-LZ4 caches (hdf5plugin) hold exactly what the h5py built-in filters hold."""
+    manifest, cache = dataset
+    default = prepare_config(compose_cfg(manifest, cache))
+    other = prepare_config(compose_cfg(manifest, cache, f"preparation.compression={compression}"))
+    assert default.info["cache_keys"] != other.info["cache_keys"]
+    rows = np.arange(len(default.split("train")))
+    np.testing.assert_array_equal(other.split("train").inputs(rows), default.split("train").inputs(rows))
+
+
+def test_unknown_compression_is_named(dataset):
+    manifest, cache = dataset
+    with pytest.raises(PreparationError, match="preparation.compression must be one of blosc_lz4, .*got 'zip'"):
+        prepare_config(compose_cfg(manifest, cache, "preparation.compression=zip"))

@@ -33,6 +33,6 @@ seed: 0                        # validation choice and small-angle subsampling
 n_jobs: 1                      # recordings prepared in parallel (-1: all cores)
 read_span_s: 5                 # events/frames decoded this many seconds at a time (bounds memory)
 chunk_windows: 8               # HDF5 chunk length (windows, or frames) of the cached inputs
-compression: lzf                # h5py built-in: ~2x faster to write than gzip 1, ~1.7x larger
-compression_level: null        # gzip only (1-9)
+compression: blosc_lz4         # blosc_lz4 (hdf5plugin), lzf, gzip or none: blosc_lz4 writes ~4x faster than lzf
+compression_level: null        # blosc_lz4: 1-9 (null: 5); gzip: 1-9; lzf: none
 cache_dir: ${paths.cache_dir}/samples

@@ -7,6 +7,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import h5py
+import hdf5plugin
 import numpy as np
 
 from evsteer.common import SENSOR_HEIGHT, SENSOR_WIDTH, stable_hash
@@ -14,6 +15,7 @@ from evsteer.data.frames import crop
 from evsteer.data.split import SampleFilter
 
 CACHE_VERSION = 1
+COMPRESSIONS = ("blosc_lz4", "lzf", "gzip", "none")
 
 
 class PreparationError(ValueError):
@@ -79,18 +81,17 @@ class RecordingSpec:
             yield start, min(start + per_span, n_windows)
 
     def create_dataset(self, f: h5py.File, name: str, shape: tuple, dtype: object, **kw: object) -> h5py.Dataset:
-        """A dataset chunked by ``chunk_windows`` rows and compressed as configured."""
+        """A dataset chunked by ``chunk_windows`` rows and compressed as configured, byte-shuffled."""
         rows = max(1, min(self.chunk_windows, shape[0])) if shape[0] else self.chunk_windows
-        return f.create_dataset(
-            name,
-            shape,
-            dtype=dtype,
-            chunks=(rows,) + shape[1:],
-            compression=self.compression,
-            compression_opts=self.compression_level,
-            shuffle=self.compression is not None,
-            **kw,
-        )
+        return f.create_dataset(name, shape, dtype=dtype, chunks=(rows,) + shape[1:], **self._filters(), **kw)
+
+    def _filters(self) -> dict:
+        if self.compression == "blosc_lz4":  # hdf5plugin's Blosc: ~4x lzf's write speed at its size (benchmarks/)
+            level = 5 if self.compression_level is None else self.compression_level
+            return dict(hdf5plugin.Blosc(cname="lz4", clevel=level, shuffle=hdf5plugin.Blosc.SHUFFLE))
+        if self.compression == "none":
+            return {}
+        return dict(compression=self.compression, compression_opts=self.compression_level, shuffle=True)
 
 
 @dataclass(frozen=True)
@@ -147,7 +148,7 @@ def recording_spec(prep: Mapping, cache_kind: str, window_us: int) -> RecordingS
         speed_signal=str(prep["signals"]["speed"]),
         read_span_us=int(positive(prep["read_span_s"], "preparation.read_span_s") * 1e6),
         chunk_windows=int(positive(prep["chunk_windows"], "preparation.chunk_windows")),
-        compression=prep["compression"],
+        compression=one_of(str(prep["compression"]).lower(), COMPRESSIONS, "preparation.compression"),
         compression_level=prep.get("compression_level"),
     )
 
