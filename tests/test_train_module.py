@@ -11,7 +11,13 @@ from steering_fakes import FakePreparedData
 
 from evsteer.models import CNNLSTM, PilotNet
 from evsteer.training.datamodule import EpochBatches, SampleBatches, SteeringDataModule
-from evsteer.training.module import HardMiningMSELoss, InverseTimeDecay, MSELoss, SteeringRegressor
+from evsteer.training.module import (
+    ChannelsLastEvaluation,
+    HardMiningMSELoss,
+    InverseTimeDecay,
+    MSELoss,
+    SteeringRegressor,
+)
 
 torch.set_num_threads(1)
 
@@ -135,7 +141,7 @@ def test_datamodule_mirrors_training_batches_only():
     np.testing.assert_array_equal(again, order)
 
 
-def fit(data, net, sequence_length=None, epochs=2):
+def fit(data, net, sequence_length=None, epochs=2, callbacks=()):
     pl.seed_everything(0, workers=True)
     module = SteeringRegressor(
         net(),
@@ -152,17 +158,18 @@ def fit(data, net, sequence_length=None, epochs=2):
         enable_checkpointing=False,
         enable_progress_bar=False,
         enable_model_summary=False,
+        callbacks=list(callbacks),
     )
     datamodule = SteeringDataModule(data, batch_size=16, sequence_length=sequence_length, seed=0)
     trainer.fit(module, datamodule=datamodule)
     fit_metrics = set(trainer.callback_metrics)
     metrics = trainer.test(module, datamodule=datamodule, verbose=False)[0]
-    return metrics, module.test_predictions, fit_metrics
+    return metrics, module.test_predictions, fit_metrics, module
 
 
 def test_fit_reports_metrics_in_degrees_and_is_deterministic():
     data = FakePreparedData(channels=1)
-    metrics, predictions, fit_metrics = fit(data, lambda: PilotNet((1, 64, 64)))
+    metrics, predictions, fit_metrics, _ = fit(data, lambda: PilotNet((1, 64, 64)))
     test = data.split("test")
     assert sorted(predictions["index"].tolist()) == list(range(len(test)))
     np.testing.assert_allclose(predictions["truth_deg"], test.labels_deg[predictions["index"]], rtol=1e-6)
@@ -172,11 +179,47 @@ def test_fit_reports_metrics_in_degrees_and_is_deterministic():
         explained_variance_score(predictions["truth_deg"], predictions["prediction_deg"]), rel=1e-5, abs=1e-6
     )
     assert {"train/loss", "val/loss", "val/rmse_deg", "val/eva"} <= fit_metrics
-    again, _, _ = fit(data, lambda: PilotNet((1, 64, 64)))
+    again, *_ = fit(data, lambda: PilotNet((1, 64, 64)))
     assert again == metrics
 
 
 def test_fit_recurrent_model_on_sequences():
     data = FakePreparedData(channels=1, n={"train": 32, "val": 16, "test": 16})
-    metrics, predictions, _ = fit(data, lambda: CNNLSTM((1, 64, 64)), sequence_length=3, epochs=1)
+    metrics, predictions, *_ = fit(data, lambda: CNNLSTM((1, 64, 64)), sequence_length=3, epochs=1)
     assert np.isfinite(metrics["test/rmse_deg"]) and len(predictions["index"]) == 16
+
+
+class WeightLayouts(pl.Callback):
+    """Whether the last convolution's weight is channels-last in each training and test step (the first one's has
+    one input channel: both layouts at once)."""
+
+    def __init__(self) -> None:
+        self.seen: dict[str, set[bool]] = {"train": set(), "test": set()}
+
+    def _record(self, stage: str, module: pl.LightningModule) -> None:
+        conv = [m for m in module.modules() if isinstance(m, torch.nn.Conv2d)][-1]
+        self.seen[stage].add(conv.weight.is_contiguous(memory_format=torch.channels_last))
+
+    def on_train_batch_start(self, trainer, module, batch, batch_idx):
+        self._record("train", module)
+
+    def on_test_batch_start(self, trainer, module, batch, batch_idx, dataloader_idx=0):
+        self._record("test", module)
+
+
+@pytest.mark.parametrize(
+    "net, sequence_length", [(lambda: PilotNet((1, 64, 64)), None), (lambda: CNNLSTM((1, 64, 64)), 3)]
+)
+def test_channels_last_evaluation_moves_no_metric_and_leaves_training_unchanged(net, sequence_length):
+    data = FakePreparedData(channels=1, n={"train": 48, "val": 16, "test": 32})
+    layouts = WeightLayouts()
+    plain, plain_pred, _, plain_module = fit(data, net, sequence_length)
+    fast, fast_pred, _, fast_module = fit(data, net, sequence_length, callbacks=[ChannelsLastEvaluation(), layouts])
+    assert layouts.seen == {"train": {False}, "test": {True}}
+    for a, b in zip(plain_module.parameters(), fast_module.parameters(), strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)  # validation in channels-last left training as it was
+        assert b.is_contiguous()  # the default layout is back after the test
+    np.testing.assert_array_equal(fast_pred["index"], plain_pred["index"])
+    np.testing.assert_allclose(fast_pred["prediction_deg"], plain_pred["prediction_deg"], rtol=1e-4, atol=1e-4)
+    for name in ("test/rmse_deg", "test/eva"):
+        assert fast[name] == pytest.approx(plain[name], abs=1e-3)

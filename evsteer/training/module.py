@@ -57,6 +57,35 @@ class HardMiningMSELoss(nn.Module):
         return squared.topk(min(self.k(epoch), squared.numel())).values.mean()
 
 
+class ChannelsLastEvaluation(pl.Callback):
+    """Evaluate (validation, test, predict) in channels-last memory, train in the default layout.
+
+    On the 2-core CPU the convolutions run 20-40% faster on channels-last weights (``benchmarks/bench_train.py``),
+    and the predictions move by float rounding only; training keeps the default layout, so that its results stay
+    bit-identical to runs made before this callback."""
+
+    def _to(self, module: pl.LightningModule, memory_format: torch.memory_format) -> None:
+        module.to(memory_format=memory_format)
+
+    def on_validation_start(self, trainer: pl.Trainer, module: pl.LightningModule) -> None:
+        self._to(module, torch.channels_last)
+
+    def on_validation_end(self, trainer: pl.Trainer, module: pl.LightningModule) -> None:
+        self._to(module, torch.contiguous_format)
+
+    def on_test_start(self, trainer: pl.Trainer, module: pl.LightningModule) -> None:
+        self._to(module, torch.channels_last)
+
+    def on_test_end(self, trainer: pl.Trainer, module: pl.LightningModule) -> None:
+        self._to(module, torch.contiguous_format)
+
+    def on_predict_start(self, trainer: pl.Trainer, module: pl.LightningModule) -> None:
+        self._to(module, torch.channels_last)
+
+    def on_predict_end(self, trainer: pl.Trainer, module: pl.LightningModule) -> None:
+        self._to(module, torch.contiguous_format)
+
+
 class SteeringRegressor(pl.LightningModule):
     """Trains ``net`` on normalised labels; validation and test report ``rmse_deg`` and ``eva`` on the
     de-normalised predictions against the labels in degrees, and keep the test predictions (``test_predictions``).

@@ -37,6 +37,7 @@ BOOKKEEPING_KEYS = (
     "trainer.log_every_n_steps",
     "callbacks.model_checkpoint.dirpath",
     "callbacks.model_checkpoint.verbose",
+    "callbacks.channels_last_evaluation",
     "preparation.cache_dir",
     "preparation.n_jobs",
     "preparation.read_span_s",
