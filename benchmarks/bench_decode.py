@@ -1,6 +1,6 @@
 """Decode speed of raw recordings: Recording.events() vs a per-packet decoder, measured in one run.
 
-    python benchmarks/bench_decode.py [--seconds 60] [--rate 1e6]
+    python benchmarks/bench_decode.py [--seconds 60] [--rate 1e6] [--json FILE]
 
 Writes a recording (default 60 s at ~1 M events/s) to a temporary folder, then prints events per second of
 ``Recording.events()`` (HDF5 reading included) next to a straightforward per-packet decoder (one h5py read and one
@@ -23,6 +23,7 @@ from pathlib import Path
 
 import h5py
 import numpy as np
+from report import Figures, json_argument, print_machine
 
 from evsteer.common import SENSOR_HEIGHT, SENSOR_WIDTH
 from evsteer.data.ddd17 import EVENT_DTYPE, Recording, caer, write_recording
@@ -110,7 +111,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seconds", type=float, default=60.0)
     parser.add_argument("--rate", type=float, default=1e6, help="events per second")
+    json_argument(parser)
     args = parser.parse_args()
+    print_machine()
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "rec_bench.hdf5"
         t = time.perf_counter()
@@ -149,6 +152,12 @@ def main() -> None:
         f"(fresh processes, interpreter and libraries included)"
     )
     print(f"threads: OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')} (decode is single-threaded)")
+    figures = Figures("bench_decode")
+    figures.add("Recording.events(), steady", n / ours / 1e6, "M ev/s", "per-packet decoder", n / base / 1e6, 50)
+    figures.add(
+        "Recording.events() vs per-packet", n / ours / 1e6, "M ev/s", "per-packet decoder", n / base / 1e6, 4, "ratio"
+    )
+    figures.write(args.json)
 
 
 if __name__ == "__main__":

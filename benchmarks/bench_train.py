@@ -1,11 +1,13 @@
 """Training speed at the cpu preset's input size, ratios measured in one run.
 
 1. Training-step samples/s (forward, backward, Adam step) of each model on in-memory batches.
-2. The data loader's samples/s over the real prepared cache (synthetic dataset, cpu preset preparation), which
-   must be several times what the models consume.
-3. Lightning against a plain PyTorch loop on the same model and batches: per-step time ratio (target <= 1.10).
+2. Evaluation samples/s of each model (inference mode, the evaluation batch size) in channels-last memory, as
+   ``ChannelsLastEvaluation`` evaluates, against the default layout (target: >= 1.05x, a measurable gain).
+3. The data loader's samples/s over the real prepared cache (synthetic dataset, cpu preset preparation), which
+   must be several times what the models consume (target: >= 3x the training rate).
+4. Lightning against a plain PyTorch loop on the same model and batches: per-step time ratio (target <= 1.10).
 
-    python benchmarks/bench_train.py [--threads 1] [--steps 12] [--repeats 5] [--dataset-size smoke]
+    python benchmarks/bench_train.py [--threads 1] [--steps 12] [--repeats 5] [--dataset-size smoke] [--json F]
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import warnings
 import pytorch_lightning as pl
 import torch
 from hydra.utils import instantiate
+from report import Figures, json_argument, print_machine
 from torch.utils.data import DataLoader, Dataset
 
 from evsteer.data.prepare import prepare
@@ -118,6 +121,21 @@ def lightning_loop(module: SteeringRegressor, loader: DataLoader, warmup: int) -
     return (timer.end - timer.start) / timer.steps
 
 
+def evaluation_rate(cfg, shape, memory_format: torch.memory_format, repeats: int) -> float:
+    """Samples/s of the model's forward pass on evaluation batches in inference mode, weights in ``memory_format``."""
+    module = make_module(cfg, shape).eval().to(memory_format=memory_format)
+    size, length = cfg.data.eval_batch_size, cfg.model.sequence_length
+    x = torch.rand((size, length, *shape) if length else (size, *shape))
+    best = float("inf")
+    with torch.inference_mode():
+        module(x)
+        for _ in range(repeats):
+            start = time.perf_counter()
+            module(x)
+            best = min(best, time.perf_counter() - start)
+    return size / best
+
+
 def loader_rate(cfg, seconds: float = 10.0) -> tuple[float, tuple[int, int, int]]:
     data = prepare(cfg.dataset, cfg.subset.name, cfg.modality, cfg.preparation)
     datamodule = SteeringDataModule(data, **cfg.data, sequence_length=cfg.model.sequence_length, seed=0)
@@ -137,6 +155,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5, help="interleaved Lightning / plain-loop repetitions")
     parser.add_argument("--dataset-size", default="smoke", help="synthetic dataset size for the loader measurement")
     parser.add_argument("--data-dir", default=None, help="paths.data_dir for the prepared cache (default: project)")
+    json_argument(parser)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     warnings.filterwarnings("ignore")
@@ -147,16 +166,24 @@ def main() -> None:
         "preparation.split.test_s=1",
     ] + ([f"paths.data_dir={args.data_dir}"] if args.data_dir else [])
     warmup = 2
+    print_machine()
+    figures = Figures("bench_train")
     print(f"threads={args.threads}  batch={compose_cfg([]).data.batch_size}  steps={args.steps}")
-    print(f"{'model':<10}{'input':>16}{'train samples/s':>17}{'loader samples/s':>18}{'loader/train':>14}")
     for model, modality in MODELS.items():
         cfg = compose_cfg([f"model={model}", f"modality={modality}", *data_overrides])
         load, shape = loader_rate(cfg, seconds=5.0)
         batches = random_batches(cfg, shape)
         loader = DataLoader(FixedBatches(batches, warmup + args.steps), batch_size=None)
-        step = plain_loop(make_module(cfg, shape), loader, warmup)
-        train = cfg.data.batch_size / step
-        print(f"{model:<10}{'x'.join(map(str, shape)):>16}{train:>17.1f}{load:>18.0f}{load / train:>14.1f}")
+        train = cfg.data.batch_size / plain_loop(make_module(cfg, shape), loader, warmup)
+        size = "x".join(map(str, shape))
+        print(f"-- {model}, {modality} {size}")
+        print(f"   training: {train:,.1f} samples/s")
+        fast = evaluation_rate(cfg, shape, torch.channels_last, args.repeats)
+        default = evaluation_rate(cfg, shape, torch.contiguous_format, args.repeats)
+        figures.add(
+            f"evaluation in channels-last, {model} {size}", fast, "samples/s", "default layout", default, 1.05, "ratio"
+        )
+        figures.add(f"data loader vs training, {model} {size}", load, "samples/s", "training", train, 3, "ratio")
 
     cfg = compose_cfg(["model=resnet18"])
     shape = (2, *cfg.preparation.output_size)
@@ -165,12 +192,18 @@ def main() -> None:
     for _ in range(args.repeats):  # interleaved, best of n: the machine is shared and noisy
         plain.append(plain_loop(make_module(cfg, shape), loader, warmup))
         lightning.append(lightning_loop(make_module(cfg, shape), loader, warmup))
-    ratio = min(lightning) / min(plain)
-    print(
-        f"Lightning vs plain loop (resnet18, {'x'.join(map(str, shape))}): {min(lightning) * 1e3:.0f} ms vs "
-        f"{min(plain) * 1e3:.0f} ms per step -> ratio {ratio:.3f} (target <= 1.10): "
-        f"{'OK' if ratio <= 1.10 else 'ABOVE TARGET'}"
+    print(f"-- Lightning vs plain loop (resnet18, {'x'.join(map(str, shape))}), per-step time ratio target <= 1.10")
+    batch = cfg.data.batch_size
+    figures.add(
+        "Lightning training loop, resnet18",
+        batch / min(lightning),
+        "samples/s",
+        "plain PyTorch loop",
+        batch / min(plain),
+        round(1 / 1.10, 3),
+        "ratio",
     )
+    figures.write(args.json)
 
 
 if __name__ == "__main__":

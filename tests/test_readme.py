@@ -45,7 +45,8 @@ APPEND = {
     "evsteer-calibrate": " --out {tmp} --step-us 4000",  # the real work at a coarser DVS step, out of results/
     "evsteer-card": " dataset.size=smoke --out {tmp} --probe-seconds 1",  # the smoke dataset, 1 s probe drives
     **{
-        f"python benchmarks/{name}.py": HELP for name in ("bench_decode", "bench_synth", "bench_prepare", "bench_train")
+        f"python benchmarks/{name}.py": HELP
+        for name in ("run_all", "bench_decode", "bench_synth", "bench_prepare", "bench_train")
     },
 }
 # ... or the command run in its place; {tmp} is a fresh folder.
