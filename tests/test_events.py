@@ -93,12 +93,16 @@ def test_custom_sensor_size():
 
 @pytest.mark.parametrize("window_us", [1_000, 10_000, 33_333])
 def test_equals_tonic_to_frame(make_events, window_us):
-    """tonic's ToFrame with explicit start and end times is an independent oracle (channel = p, so OFF first)."""
+    """tonic's ToFrame with explicit start and end times is an independent oracle (channel = p, so OFF first), with
+    events on the window edges and on the sensor's last row and column."""
     tonic = pytest.importorskip("tonic")
     t0 = 1_000_000
     n_windows = 12
     ev = make_events(50_000, t0 - window_us, (n_windows + 2) * window_us / 1e6, seed=window_us)  # some outside
     t1 = t0 + n_windows * window_us
+    ev["t"][: 3 * (n_windows + 1)] = np.repeat(t0 + np.arange(n_windows + 1) * window_us, 3)  # events on the edges
+    ev = ev[np.argsort(ev["t"], kind="stable")]
+    ev["x"][::101], ev["y"][::103] = 345, 259  # the sensor's last column and row
     to_frame = tonic.transforms.ToFrame(sensor_size=(346, 260, 2), time_window=window_us, start_time=t0, end_time=t1)
     oracle = to_frame(ev.copy())
     ours = event_histograms(ev, t0 + np.arange(n_windows + 1) * window_us)

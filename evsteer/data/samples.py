@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import h5py
+import hdf5plugin  # noqa: F401  registers the Blosc filter that the caches are written with
 import numpy as np
 
 from evsteer.data.representations import Representation
