@@ -64,26 +64,14 @@ class ChannelsLastEvaluation(pl.Callback):
     and the predictions move by float rounding only; training keeps the default layout, so that its results stay
     bit-identical to runs made before this callback."""
 
-    def _to(self, module: pl.LightningModule, memory_format: torch.memory_format) -> None:
-        module.to(memory_format=memory_format)
+    def _channels_last(self, trainer: pl.Trainer, module: pl.LightningModule) -> None:
+        module.to(memory_format=torch.channels_last)
 
-    def on_validation_start(self, trainer: pl.Trainer, module: pl.LightningModule) -> None:
-        self._to(module, torch.channels_last)
+    def _default_layout(self, trainer: pl.Trainer, module: pl.LightningModule) -> None:
+        module.to(memory_format=torch.contiguous_format)
 
-    def on_validation_end(self, trainer: pl.Trainer, module: pl.LightningModule) -> None:
-        self._to(module, torch.contiguous_format)
-
-    def on_test_start(self, trainer: pl.Trainer, module: pl.LightningModule) -> None:
-        self._to(module, torch.channels_last)
-
-    def on_test_end(self, trainer: pl.Trainer, module: pl.LightningModule) -> None:
-        self._to(module, torch.contiguous_format)
-
-    def on_predict_start(self, trainer: pl.Trainer, module: pl.LightningModule) -> None:
-        self._to(module, torch.channels_last)
-
-    def on_predict_end(self, trainer: pl.Trainer, module: pl.LightningModule) -> None:
-        self._to(module, torch.contiguous_format)
+    on_validation_start = on_test_start = on_predict_start = _channels_last
+    on_validation_end = on_test_end = on_predict_end = _default_layout
 
 
 class SteeringRegressor(pl.LightningModule):
