@@ -15,6 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from evsteer.common import SENSOR_HEIGHT as HEIGHT
 from evsteer.common import SENSOR_WIDTH as WIDTH
@@ -34,6 +35,14 @@ LINE, DASH, DASH_PERIOD = 0.15, 3.0, 12.0  # m: marking width, centre-line dash 
 HEADLAMP_DAY, HEADLAMP_NIGHT, TAIL_LAMP = 2.0, 30.0, 0.3  # radiance of car lamps seen by the camera
 SUN_RADIUS_DEG, GLARE_CORE_DEG = 0.27, 0.5  # the sun's angular radius; the halo's flat core
 BOARD_FIELDS = ("x", "y", "width", "height", "albedo", "kind")
+# the NumPy float32 arithmetic of the ground turned Python floats into float32 (NEP 50); the kernel uses these
+F_ZERO, F_HALF, F_ONE, F_FLOOR = np.float32(0.0), np.float32(0.5), np.float32(1.0), np.float32(0.01)
+F_VERGE, F_ASPHALT_MINUS_VERGE = np.float32(VERGE), np.float32(ASPHALT - VERGE)
+F_VERGE_TEX, F_TEX_DIFF, F_MARKING = np.float32(VERGE_TEX), np.float32(ASPHALT_TEX - VERGE_TEX), np.float32(MARKING)
+F_LIGHT_HALF, F_INV_LIGHT_CELL = np.float32(LIGHT_HALF), np.float32(1 / LIGHT_CELL)
+TREE, BUILDING, LAMP, FENCE, CAR, ONCOMING = (
+    OBJECT_KINDS.index(k) for k in ("tree", "building", "lamp", "fence", "car", "car_oncoming")
+)
 
 
 @dataclass(frozen=True)
@@ -131,26 +140,24 @@ class Renderer:
         footprint_along = camera.height / np.sin(below[self.ground_rows]) ** 2 * dangle
         self.width_px = z / self.fx  # lateral ground size of one pixel, m
         self.xz = (((np.arange(WIDTH) - self.cx) / self.fx)[None, :] * z[:, None]).astype(np.float32)  # + = right
-        self.haze = np.exp(-z / light.visibility).astype(np.float32)[:, None]
+        self.haze = np.exp(-z / light.visibility).astype(np.float32)  # per ground row, as what follows
         self.footprint_along = footprint_along
         tex, offsets, sizes_a, sizes_r = _ripmap(rng)
         self.tex = tex
         la, lr = _level(footprint_along), _level(self.width_px)
-        self.tex_off = offsets[la, lr][:, None]
-        self.tex_inv_a = (1.0 / (TEX_CELL * (1 << la)))[:, None]
-        self.tex_inv_r = (1.0 / (TEX_CELL * (1 << lr))).astype(np.float32)[:, None]
-        self.tex_mask_a = (sizes_a[la] - 1)[:, None]
-        self.tex_mask_r = (sizes_r[lr] - 1).astype(np.int32)[:, None]
-        self.tex_stride = sizes_r[lr][:, None]
-        self.inv_width_px = (1.0 / self.width_px).astype(np.float32)[:, None]
-        self.line_reach = ((LINE + self.width_px) / 2).astype(np.float32)[
-            :, None
-        ]  # |offset| where a line starts to cover
-        self.line_cap = np.minimum(1.0, LINE / self.width_px).astype(np.float32)[:, None]
+        self.tex_off = offsets[la, lr]
+        self.tex_inv_a = 1.0 / (TEX_CELL * (1 << la))
+        self.tex_inv_r = (1.0 / (TEX_CELL * (1 << lr))).astype(np.float32)
+        self.tex_mask_a = sizes_a[la] - 1
+        self.tex_mask_r = (sizes_r[lr] - 1).astype(np.int32)
+        self.tex_stride = sizes_r[lr]
+        self.inv_width_px = (1.0 / self.width_px).astype(np.float32)
+        self.line_reach = ((LINE + self.width_px) / 2).astype(np.float32)  # |offset| where a line starts to cover
+        self.line_cap = np.minimum(1.0, LINE / self.width_px).astype(np.float32)
         self.half_road = np.float32(road.lane_width + 0.6)
         self._light_map()
         self._sky_and_sprites()
-        self.hazy_sky = self.sky[self.g0 :] * (1 - self.haze)
+        self.hazy_sky = self.sky[self.g0 :] * (1 - self.haze[:, None])
         obj_rng = np.random.default_rng(rng.integers(2**63))
         self.obj_phase = obj_rng.uniform(0, 1, len(road.obj_s))
         self.obj_lit = obj_rng.uniform(0, 1, len(road.obj_s))
@@ -262,23 +269,6 @@ class Renderer:
         or vehicle hides): for measuring what the sensors make of the road."""
         light, road = self.light, self.road
         centre, along, cos_rel = self._road_ahead(x, y, psi, station)
-        r = (self.xz - centre.astype(np.float32)[:, None]) * cos_rel.astype(np.float32)[:, None]  # + = right of centre
-        a = along[:, None]
-        # texture from the rip-map
-        ia = (a * self.tex_inv_a).astype(np.int64) & self.tex_mask_a
-        ir = np.floor(r * self.tex_inv_r).astype(np.int32) & self.tex_mask_r
-        tex = self.tex[(self.tex_off + ia * self.tex_stride) + ir]
-        # asphalt on the road, verge beside it; the edge between them anti-aliased over the pixel footprint
-        inv_w = self.inv_width_px
-        abs_r = np.abs(r)
-        on_road = np.clip((self.half_road - abs_r) * inv_w + 0.5, 0.0, 1.0)
-        k = np.float32(self.texture)
-        albedo = np.maximum(
-            (VERGE + on_road * (ASPHALT - VERGE)) * (1 + k * tex * (VERGE_TEX + on_road * (ASPHALT_TEX - VERGE_TEX))),
-            0.01,
-        )
-        # markings: solid edge lines and a dashed centre line, coverage from the pixel footprint
-        edge = np.clip((self.line_reach - np.abs(abs_r - road.lane_width)) * inv_w, 0.0, self.line_cap)
         lo, hi = along - self.footprint_along / 2, along + self.footprint_along / 2
         covered = (
             np.floor(hi / DASH_PERIOD) * DASH
@@ -286,20 +276,8 @@ class Renderer:
             - np.floor(lo / DASH_PERIOD) * DASH
             - np.minimum(lo % DASH_PERIOD, DASH)
         )
-        duty = (covered / self.footprint_along).astype(np.float32)[:, None]
-        middle = np.clip((self.line_reach - abs_r) * inv_w, 0.0, self.line_cap) * duty
-        albedo += (MARKING - albedo) * np.maximum(edge, middle)
-        # light: world-fixed light map (sun, shadows, lamps) + headlights; sun reflection lobe
-        if self.uniform_light:
-            irradiance = self.light_map[0]
-        else:
-            n_a, n_r = self.light_shape
-            la = np.clip((a / LIGHT_CELL).astype(np.int64), 0, n_a - 1) * n_r
-            lr = np.clip(((r + np.float32(LIGHT_HALF)) * np.float32(1 / LIGHT_CELL)).astype(np.int32), 0, n_r - 1)
-            irradiance = self.light_map[la + lr]
-        if light.headlights > 0:
-            irradiance = irradiance + self.headlight
-        ground = albedo * irradiance
+        duty = (covered / self.footprint_along).astype(np.float32)  # of the dashed centre line in a row
+        n_a, n_r = self.light_shape
         sprite = None
         if light.sun > 0:
             az = float(np.angle(np.exp(1j * (np.radians(light.sun_azimuth_deg) + road.theta[0] - psi))))  # + = left
@@ -307,9 +285,36 @@ class Renderer:
                 u_sun = self.cx - self.fx * np.tan(az)
                 start = int(np.clip(round(1.5 * WIDTH - u_sun), 0, 2 * WIDTH))
                 sprite = slice(start, start + WIDTH)
-                ground *= self.specular_sprite[:, sprite]
         image = self.sky.copy()
-        image[self.g0 :] = ground * self.haze + self.hazy_sky
+        on_road = np.empty(self.xz.shape, np.float32)
+        _ground(
+            image[self.g0 :],
+            on_road,
+            self.xz,
+            centre.astype(np.float32),
+            cos_rel.astype(np.float32),
+            self.tex_off + ((along * self.tex_inv_a).astype(np.int64) & self.tex_mask_a) * self.tex_stride,
+            self.tex_inv_r,
+            self.tex_mask_r,
+            self.tex,
+            self.inv_width_px,
+            self.half_road,
+            np.float32(self.texture),
+            np.float32(road.lane_width),
+            self.line_reach,
+            self.line_cap,
+            duty,
+            np.clip((along / LIGHT_CELL).astype(np.int64), 0, n_a - 1) * n_r,
+            n_r,
+            self.light_map,
+            self.uniform_light,
+            self.headlight,
+            light.headlights > 0,
+            self.specular_sprite,
+            -1 if sprite is None else sprite.start,
+            self.haze,
+            self.hazy_sky,
+        )
         bare = image[self.g0 :].copy() if road_mask else None
         self._paint_objects(image, x, y, psi, Billboards.empty() if traffic is None else traffic)
         if road_mask:
@@ -325,7 +330,11 @@ class Renderer:
         return image, (shift_rows(mask, rows) if pitch_deg else mask) > 0.5
 
     def _paint_objects(self, image: np.ndarray, x: float, y: float, psi: float, traffic: Billboards) -> None:
-        """Paint the roadside objects and the traffic far to near, so nearer ones occlude farther ones."""
+        """Paint the roadside objects and the traffic far to near, so nearer ones occlude farther ones.
+
+        The per-object scalars are worked out here with NumPy (the same expressions as per object, ``** 2`` and
+        ``exp`` included), the pixels by ``_paint_boards`` in one pass per board: a few dozen boards of a few
+        hundred pixels each cost more in NumPy call overhead than in arithmetic."""
         boards = self.roadside
         every = Billboards(*(np.r_[getattr(boards, f), getattr(traffic, f)] for f in BOARD_FIELDS))
         phase = np.r_[self.obj_phase, np.zeros(len(traffic.x))]
@@ -339,57 +348,158 @@ class Renderer:
         half_w = fx * every.width / 2 / np.maximum(f, 1e-3)
         in_view = (f > np.maximum(2.0, 0.7 * every.width)) & (f < OBJECT_Z_MAX)  # closer, a billboard is edge-on
         visible = np.flatnonzero(in_view & (u_mid + half_w > 0) & (u_mid - half_w < WIDTH))
+        order = visible[np.argsort(-f[visible])]
         h_cam = self.camera.height
         night = light.headlights > 0
-        for i in visible[np.argsort(-f[visible])]:
-            fi = f[i]
-            u0, u1 = u_mid[i] - half_w[i], u_mid[i] + half_w[i]
-            v1 = self.v_horizon + fx * h_cam / fi
-            v0 = self.v_horizon - fx * (every.height[i] - h_cam) / fi
-            r0, r1 = max(int(v0), 0), min(int(np.ceil(v1)), HEIGHT)
-            c0, c1 = max(int(np.floor(u0)), 0), min(int(np.ceil(u1)), WIDTH)
-            if r1 <= r0 or c1 <= c0:
-                continue
-            lit = light.ambient + light.sun * 0.6
-            if night and abs(right[i]) < 0.4 * fi:
-                lit += light.headlights * 100.0 / max(fi, 4.0) ** 2
-            kind = OBJECT_KINDS[every.kind[i]]
-            value = np.full((r1 - r0, c1 - c0), every.albedo[i] * lit, np.float32)
-            rows = ((np.arange(r0, r1) - v0) / (v1 - v0))[:, None]  # 0 at the top, 1 at the ground
-            cols = ((np.arange(c0, c1) + 0.5 - u0) / (u1 - u0))[None, :]
-            if kind == "building":
-                windows = ((rows * every.height[i] / 3.0) % 1 < 0.5) & (
-                    (cols * every.width[i] / 2.5 + phase[i]) % 1 < 0.45
-                )
-                windows &= rows < 0.85
-                value[windows] = 0.08 * lit + light.windows * lit_windows[i]
-            elif kind == "tree":
-                trunk = (rows > 0.6) & (np.abs(cols - 0.5) > 0.1)
-                value *= 0.7 + 0.6 * ((rows * 7 + cols * 5 + phase[i]) % 1)
-                value[trunk] = image[r0:r1, c0:c1][trunk]
-            elif kind == "lamp":
-                value[np.broadcast_to(rows < 0.06, value.shape)] = light.lamp_head + every.albedo[i] * lit
-            elif kind == "fence":  # panels with gaps that show what is behind
-                gaps = np.broadcast_to((rows > 0.12) & (rows < 0.9) & ((cols * 10) % 1 > 0.25), value.shape)
-                value[gaps] = image[r0:r1, c0:c1][gaps]
-            elif kind.startswith("car"):
-                self._paint_car(value, rows, cols, kind, lit)
-            haze = np.exp(-fi / light.visibility)
-            value = value * haze + image[r0:r1, c0:c1] * (1 - haze)
-            cover = np.clip(np.minimum(np.arange(c0, c1) + 1, u1) - np.maximum(np.arange(c0, c1), u0), 0, 1)
-            region = image[r0:r1, c0:c1]
-            region += (value - region) * cover[None, :].astype(np.float32)
+        fi = f[order]
+        lit = np.full(len(order), light.ambient + light.sun * 0.6)
+        if night:
+            for j in np.flatnonzero(np.abs(right[order]) < 0.4 * fi):
+                lit[j] += light.headlights * 100.0 / max(fi[j], 4.0) ** 2  # a scalar power, as NumPy's differs
+        albedo = every.albedo[order]
+        _paint_boards(
+            image,
+            u_mid[order] - half_w[order],
+            u_mid[order] + half_w[order],
+            self.v_horizon - fx * (every.height[order] - h_cam) / fi,
+            self.v_horizon + fx * h_cam / fi,
+            every.kind[order],
+            albedo,
+            lit,
+            every.width[order],
+            every.height[order],
+            phase[order],
+            0.08 * lit + light.windows * lit_windows[order],
+            np.exp(-fi / light.visibility),
+            light.lamp_head,
+            _lamp_gain(night),
+        )
 
-    def _paint_car(self, value: np.ndarray, rows: np.ndarray, cols: np.ndarray, kind: str, lit: float) -> None:
-        """A car seen from behind or from the front: dark glass above, the shadow and wheels below, its lamps (tail
-        lamps of the car ahead, headlamps of oncoming ones: running lights by day, full beams at night)."""
-        glass = (rows > 0.06) & (rows < 0.38) & (np.abs(cols - 0.5) < 0.42)
-        value[np.broadcast_to(glass, value.shape)] = 0.04 * lit
-        value[np.broadcast_to(rows > 0.82, value.shape)] = 0.02 * lit
-        lamps = (rows > 0.5) & (rows < 0.64) & (np.abs(np.abs(cols - 0.5) - 0.36) < 0.09)
-        lamps = np.broadcast_to(lamps, value.shape)
-        night = self.light.headlights > 0
-        if kind == "car_oncoming":
-            value[lamps] += HEADLAMP_NIGHT if night else HEADLAMP_DAY
-        elif night:
-            value[lamps] += TAIL_LAMP
+
+@njit(cache=True, nogil=True)
+def _ground(
+    out,
+    on_road,
+    xz,
+    centre,
+    cos_rel,
+    tex_row,
+    tex_inv_r,
+    tex_mask_r,
+    tex,
+    inv_w,
+    half_road,
+    texture,
+    lane_width,
+    line_reach,
+    line_cap,
+    duty,
+    light_row,
+    n_r,
+    light_map,
+    uniform_light,
+    headlight,
+    headlights,
+    specular,
+    sprite_start,
+    haze,
+    hazy_sky,
+):
+    """The ground rows in one pass per pixel, from the per-row road geometry (``Renderer.render`` has the
+    meaning): rip-map texture, asphalt and verge, edge lines and the dashed centre line, the light map, headlights
+    and the sun's reflection, haze. All float32 as in the NumPy expressions it replaces (the ``F_`` constants), in
+    their order, so the pixels are bit for bit the same; also writes ``on_road`` (the road's cover per pixel)."""
+    rows, cols = xz.shape
+    for g in range(rows):
+        row_tex, inv_r, mask_r, w, reach, cap = (
+            tex_row[g],
+            tex_inv_r[g],
+            tex_mask_r[g],
+            inv_w[g],
+            line_reach[g],
+            line_cap[g],
+        )
+        for j in range(cols):
+            r = (xz[g, j] - centre[g]) * cos_rel[g]  # + = right of centre
+            t = tex[row_tex + (np.int32(np.floor(r * inv_r)) & mask_r)]
+            abs_r = abs(r)
+            road = min(max((half_road - abs_r) * w + F_HALF, F_ZERO), F_ONE)
+            on_road[g, j] = road
+            albedo = max(
+                (F_VERGE + road * F_ASPHALT_MINUS_VERGE) * (F_ONE + texture * t * (F_VERGE_TEX + road * F_TEX_DIFF)),
+                F_FLOOR,
+            )
+            edge = min(max((reach - abs(abs_r - lane_width)) * w, F_ZERO), cap)
+            middle = min(max((reach - abs_r) * w, F_ZERO), cap) * duty[g]
+            albedo += (F_MARKING - albedo) * max(edge, middle)
+            if uniform_light:
+                irradiance = light_map[0]
+            else:
+                lr = min(max(np.int32((r + F_LIGHT_HALF) * F_INV_LIGHT_CELL), 0), n_r - 1)
+                irradiance = light_map[light_row[g] + lr]
+            if headlights:
+                irradiance = irradiance + headlight[g, j]
+            ground = albedo * irradiance
+            if sprite_start >= 0:
+                ground *= specular[g, sprite_start + j]
+            out[g, j] = ground * haze[g] + hazy_sky[g, j]
+
+
+def _lamp_gain(night: bool) -> tuple[np.float32, np.float32]:
+    """What the lamps of a car add, float32 as NumPy adds a Python float to float32: those of oncoming cars
+    (headlamps: running lights by day, full beams at night) and of the others (tail lamps, lit at night only)."""
+    return np.float32(HEADLAMP_NIGHT if night else HEADLAMP_DAY), np.float32(TAIL_LAMP if night else 0.0)
+
+
+@njit(cache=True, nogil=True)
+def _paint_boards(
+    image, u0s, u1s, v0s, v1s, kinds, albedos, lits, widths, heights, phases, window_values, hazes, lamp_head, gains
+):
+    """Paint billboards far to near into ``image`` (float32): per board its kind's pattern (see ``OBJECT_KINDS``),
+    haze toward what is behind, anti-aliased left and right edges. float64 where the NumPy version was, float32
+    where it stored, so the pixels are bit for bit the same."""
+    height, width = image.shape
+    oncoming_gain, car_gain = gains
+    for j in range(len(kinds)):
+        u0, u1, v0, v1 = u0s[j], u1s[j], v0s[j], v1s[j]
+        r0, r1 = max(int(v0), 0), min(int(np.ceil(v1)), height)
+        c0, c1 = max(int(np.floor(u0)), 0), min(int(np.ceil(u1)), width)
+        if r1 <= r0 or c1 <= c0:
+            continue
+        kind, lit, phase, haze = kinds[j], lits[j], phases[j], hazes[j]
+        base = np.float32(albedos[j] * lit)
+        window = np.float32(window_values[j])
+        lamp = np.float32(lamp_head + albedos[j] * lit)
+        glass, bottom = np.float32(0.04 * lit), np.float32(0.02 * lit)
+        gain = oncoming_gain if kind == ONCOMING else car_gain
+        for r in range(r0, r1):
+            row = (r - v0) / (v1 - v0)  # 0 at the top, 1 at the ground
+            for c in range(c0, c1):
+                col = (c + 0.5 - u0) / (u1 - u0)
+                behind = image[r, c]
+                value = base
+                if kind == BUILDING:
+                    if (row * heights[j] / 3.0) % 1 < 0.5 and (col * widths[j] / 2.5 + phase) % 1 < 0.45:
+                        if row < 0.85:
+                            value = window
+                elif kind == TREE:
+                    if row > 0.6 and abs(col - 0.5) > 0.1:
+                        value = behind
+                    else:
+                        value = np.float32(np.float64(base) * (0.7 + 0.6 * ((row * 7 + col * 5 + phase) % 1)))
+                elif kind == LAMP:
+                    if row < 0.06:
+                        value = lamp
+                elif kind == FENCE:  # panels with gaps that show what is behind
+                    if row > 0.12 and row < 0.9 and (col * 10) % 1 > 0.25:
+                        value = behind
+                elif kind >= CAR:  # parked, ahead, oncoming: glass above, shadow and wheels below, lamps
+                    if row > 0.06 and row < 0.38 and abs(col - 0.5) < 0.42:
+                        value = glass
+                    elif row > 0.82:
+                        value = bottom
+                    elif row > 0.5 and row < 0.64 and abs(abs(col - 0.5) - 0.36) < 0.09:
+                        value = base + gain
+                mixed = np.float64(value) * haze + np.float64(behind) * (1 - haze)
+                cover = np.float32(min(max(min(c + 1.0, u1) - max(np.float64(c), u0), 0.0), 1.0))
+                image[r, c] = np.float32(behind + (mixed - behind) * np.float64(cover))
