@@ -12,6 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from evsteer.data.ddd17 import EVENT_DTYPE
 from evsteer.data.synthetic.render import HEIGHT, WIDTH
@@ -60,20 +61,22 @@ class DvsSensor:
         self.last_t = np.full(n, -1e12)
         self.t = float(t_us)
 
-    def _filter(self, irradiance: np.ndarray, dt_s: float) -> np.ndarray:
-        """One step of the photoreceptor low-pass toward the new log intensity (exact for any step length)."""
+    def _gain(self, e: np.ndarray, dt_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The photoreceptor low-pass's step gain ``-expm1(frac * rate)`` (exact for any step length), as
+        (x = frac * rate per pixel, or none at full bandwidth; the two values of x where frac is clipped; their
+        gains; the gains of the pixels ``_repeats`` leaves, in order). ``expm1`` is the step's dearest part, and
+        most pixels share their x with one of the clipped ones (at night) or with the pixel before (sky rows)."""
         p = self.p
-        target = log_response(irradiance, p.knee)
         rate = np.float32(-dt_s * 2 * np.pi * p.cutoff_hz)
-        if irradiance.min() >= p.cutoff_irradiance:  # all pixels at full bandwidth
-            eps = -np.expm1(rate)
-        else:
-            frac = np.clip(irradiance * np.float32(1.0 / p.cutoff_irradiance), p.cutoff_min_frac, 1.0)
-            eps = -np.expm1(frac * rate)
-        target -= self.lp
-        target *= eps
-        target += self.lp
-        return target
+        if e.min() >= p.cutoff_irradiance:  # all pixels at full bandwidth
+            gain = np.full(2, -np.expm1(rate), np.float32)
+            return gain[:0], gain, gain, gain[:0]
+        scale = np.float32(1.0 / p.cutoff_irradiance)
+        bounds = np.clip(np.array([0.0, 2.0], (e[:1] * scale).dtype), p.cutoff_min_frac, 1.0)  # frac where clipped
+        x, x_ends = np.empty(len(e), bounds.dtype), bounds * rate
+        fresh = np.empty(len(e), np.int64)
+        n = _rate_exponents(e, scale, bounds, rate, x_ends, x, fresh)
+        return x, x_ends, -np.expm1(x_ends), -np.expm1(x[fresh[:n]])
 
     def step(self, irradiance: np.ndarray, t1_us: float) -> np.ndarray:
         """Advance to ``t1_us`` with the new render; returns the step's events (EVENT_DTYPE, unsorted, device µs)."""
@@ -81,13 +84,29 @@ class DvsSensor:
         t0 = self.t
         dt = t1_us - t0
         e = irradiance.ravel()
-        lp0 = self.lp
-        lp1 = self._filter(e, dt * 1e-6)
-        if p.leak_hz > 0:
-            self.base -= self.leak * np.float32(dt * 1e-6)
-        d = lp1 - self.base
-        cand = np.flatnonzero((d > self.theta_on) | (d < -self.theta_off))
-        events = [self._crossings(cand, lp0[cand], lp1[cand], d[cand], t0, dt)]
+        e32 = np.asarray(e, np.float32)
+        knee = np.float32(p.knee)
+        log = np.log(np.maximum(e32, knee))
+        lp0, lp1 = self.lp, np.empty_like(self.lp)
+        cand, d = np.empty(len(e), np.int64), np.empty(len(e), np.float32)
+        n = _low_pass_and_compare(
+            log,
+            e32,
+            knee,
+            *self._gain(e, dt * 1e-6),
+            lp0,
+            lp1,
+            self.base,
+            self.leak,
+            np.float32(dt * 1e-6),
+            p.leak_hz > 0,
+            self.theta_on,
+            self.theta_off,
+            cand,
+            d,
+        )
+        cand = cand[:n]
+        events = [self._crossings(cand, lp0[cand], lp1[cand], d[:n], t0, dt)]
         if p.shot_noise_hz > 0:
             events.append(self._shot_noise(e, lp1, t0, dt))
         self.lp, self.t = lp1, float(t1_us)
@@ -95,42 +114,9 @@ class DvsSensor:
 
     def _crossings(self, idx, lp0, lp1, d, t0, dt) -> np.ndarray:
         """Events of the pixels ``idx`` whose filtered log crossed one or more thresholds during the step."""
-        sign = np.where(d > 0, 1.0, -1.0)
-        theta = np.where(d > 0, self.theta_on[idx], self.theta_off[idx]).astype(np.float64)
-        n = np.floor(np.abs(d) / theta).astype(np.int64)
-        change = (lp1 - lp0).astype(np.float64)
-        moving = sign * change > 1e-9
-        # crossing k at fraction a + b k of the step (ESIM); pixels already beyond a level cross at once
-        safe = np.where(moving, change, 1.0)
-        a = np.where(moving, (self.base[idx] - lp0) / safe, 0.0)
-        b = np.where(moving, sign * theta / safe, 0.0)
-        refr = self.p.refractory_us
-        spacing = b * dt
-        ready = (self.last_t[idx] + refr - t0) / dt
-        with np.errstate(divide="ignore", invalid="ignore"):
-            k_first = np.where(
-                moving, np.ceil((ready - a) / np.where(moving, b, 1.0)), np.where(ready <= 1.0, n, n + 1)
-            )
-            step = np.where(spacing > 0, np.ceil(refr / np.where(spacing > 0, spacing, 1.0)), 1.0)
-        k_first = np.maximum(k_first, 1).astype(np.int64)
-        step = np.maximum(step, 1).astype(np.int64)
-        count = np.where(k_first <= n, (n - k_first) // step + 1, 0)
-        emit = count > 0
-        idx, sign, theta, a, b, k_first, step, count = (v[emit] for v in (idx, sign, theta, a, b, k_first, step, count))
-        k_last = k_first + (count - 1) * step
-        self.base[idx] += (sign * theta * k_last).astype(np.float32)
-        total = int(count.sum())
-        group = np.repeat(np.arange(len(idx)), count)
-        rank = np.arange(total) - np.repeat(np.cumsum(count) - count, count)
-        k = k_first[group] + rank * step[group]
-        frac = np.clip(a[group] + b[group] * k, 0.0, 1.0)
-        frac = np.where(b[group] > 0, frac, 1.0)
-        t = np.rint(t0 + frac * dt)
-        self.last_t[idx] = t0 + np.where(b > 0, np.clip(a + b * k_last, 0, 1), 1.0) * dt
-        out = np.empty(total, EVENT_DTYPE)
-        pix = idx[group]
-        out["t"], out["y"], out["x"], out["p"] = t, pix // WIDTH, pix % WIDTH, sign[group] > 0
-        return out
+        return _crossings(
+            idx, lp0, lp1, d, self.base, self.last_t, self.theta_on, self.theta_off, self.p.refractory_us, t0, dt
+        )
 
     def _shot_noise(self, e: np.ndarray, lp1: np.ndarray, t0: float, dt: float) -> np.ndarray:
         """Bernoulli noise events: rate shot_noise_hz at black falling to a quarter of it at ``shot_white``."""
@@ -148,3 +134,98 @@ class DvsSensor:
         out = np.empty(len(pix), EVENT_DTYPE)
         out["t"], out["y"], out["x"], out["p"] = t, pix // WIDTH, pix % WIDTH, on
         return out
+
+
+@njit(cache=True, nogil=True)
+def _rate_exponents(e, scale, bounds, rate, x_ends, x, fresh) -> int:
+    """x = clip(e * scale, *bounds) * rate per pixel (NumPy's operations and types), and the pixels whose x is
+    neither of ``x_ends`` nor that of the pixel before into ``fresh``; returns their number."""
+    n = 0
+    for i in range(len(e)):
+        xi = min(max(e[i] * scale, bounds[0]), bounds[1]) * rate
+        x[i] = xi
+        if xi != x_ends[0] and xi != x_ends[1] and (i == 0 or xi != x[i - 1]):
+            fresh[n] = i
+            n += 1
+    return n
+
+
+@njit(cache=True, nogil=True)
+def _low_pass_and_compare(
+    log, e, knee, x, x_ends, gain_ends, gain_fresh, lp0, lp1, base, leak, leak_dt, leaks, theta_on, theta_off, cand, d
+) -> int:
+    """One pass of ``log_response``'s linear part, the low-pass step from ``lp0`` into ``lp1`` (gains as
+    ``DvsSensor._gain`` gives them, in ``_rate_exponents``'s order), the leak of ``base`` and the threshold test;
+    the pixels beyond a threshold go to ``cand`` and their distance to ``base`` to ``d``, and their number is
+    returned. The same float32 (for a float64 gain, float64) operations in the same order as the NumPy passes this
+    replaces, so bit for bit equal."""
+    full = len(x) == 0
+    n, k = 0, 0
+    for i in range(len(log)):
+        target = log[i]
+        if e[i] < knee:
+            target += (e[i] - knee) / knee
+        if full or x[i] == x_ends[0]:
+            gain = gain_ends[0]
+        elif x[i] == x_ends[1]:
+            gain = gain_ends[1]
+        elif i == 0 or x[i] != x[i - 1]:  # else the gain of the pixel before
+            gain = gain_fresh[k]
+            k += 1
+        lp = np.float32((target - lp0[i]) * gain) + lp0[i]
+        lp1[i] = lp
+        if leaks:
+            base[i] -= leak[i] * leak_dt
+        diff = lp - base[i]
+        if diff > theta_on[i] or diff < -theta_off[i]:
+            cand[n] = i
+            d[n] = diff
+            n += 1
+    return n
+
+
+@njit(cache=True, nogil=True)
+def _crossings(idx, lp0, lp1, d, base, last_t, theta_on, theta_off, refr, t0, dt):
+    """The events of the pixels ``idx`` (ESIM: crossing k at fraction a + b k of the step; pixels already beyond a
+    level cross at once; none within ``refr`` µs of the one before), pixel by pixel in ``idx`` order, each pixel's
+    in time order; moves their ``base`` by the levels crossed and their ``last_t``. The float64 operations of the
+    array version this replaced, in its order, so the time stamps are bit for bit the same."""
+    m = len(idx)
+    first, step, count = np.empty(m, np.int64), np.empty(m, np.int64), np.zeros(m, np.int64)
+    a, b = np.empty(m), np.empty(m)
+    total = 0
+    for j in range(m):
+        i = idx[j]
+        sign = 1.0 if d[j] > 0 else -1.0
+        theta = np.float64(theta_on[i] if d[j] > 0 else theta_off[i])
+        n = np.int64(np.floor(np.float64(abs(d[j])) / theta))
+        change = np.float64(lp1[j] - lp0[j])
+        moving = sign * change > 1e-9
+        a[j] = np.float64(base[i] - lp0[j]) / change if moving else 0.0
+        b[j] = sign * theta / change if moving else 0.0
+        spacing = b[j] * dt
+        ready = (last_t[i] + refr - t0) / dt
+        if moving:
+            k_first = np.ceil((ready - a[j]) / b[j])
+        else:
+            k_first = np.float64(n if ready <= 1.0 else n + 1)
+        first[j] = np.int64(max(k_first, 1.0))
+        step[j] = np.int64(max(np.ceil(refr / spacing) if spacing > 0 else 1.0, 1.0))
+        if first[j] > n:
+            continue
+        count[j] = (n - first[j]) // step[j] + 1
+        total += count[j]
+        k_last = first[j] + (count[j] - 1) * step[j]
+        base[i] += np.float32(sign * theta * k_last)
+        last_t[i] = t0 + (min(max(a[j] + b[j] * k_last, 0.0), 1.0) if b[j] > 0 else 1.0) * dt
+    out = np.empty(total, EVENT_DTYPE)
+    e = 0
+    for j in range(m):
+        for r in range(count[j]):
+            k = first[j] + r * step[j]
+            frac = min(max(a[j] + b[j] * k, 0.0), 1.0) if b[j] > 0 else 1.0
+            event = out[e]
+            event.t = np.int64(np.rint(t0 + frac * dt))
+            event.y, event.x, event.p = idx[j] // WIDTH, idx[j] % WIDTH, d[j] > 0
+            e += 1
+    return out
