@@ -61,22 +61,23 @@ class DvsSensor:
         self.last_t = np.full(n, -1e12)
         self.t = float(t_us)
 
-    def _gain(self, e: np.ndarray, dt_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """The photoreceptor low-pass's step gain ``-expm1(frac * rate)`` (exact for any step length), as
-        (x = frac * rate per pixel, or none at full bandwidth; the two values of x where frac is clipped; their
-        gains; the gains of the pixels ``_repeats`` leaves, in order). ``expm1`` is the step's dearest part, and
-        most pixels share their x with one of the clipped ones (at night) or with the pixel before (sky rows)."""
+    def _gain(self, e: np.ndarray, dt_s: float) -> np.ndarray:
+        """The photoreceptor low-pass's step gain ``-expm1(frac * rate)`` (exact for any step length): one value at
+        full bandwidth, else one per pixel. ``expm1`` is the step's dearest part, and most pixels share their
+        exponent with a clipped bandwidth (at night) or with the pixel before (sky rows), so it is taken once for
+        each exponent ``_rate_exponents`` finds fresh."""
         p = self.p
         rate = np.float32(-dt_s * 2 * np.pi * p.cutoff_hz)
         if e.min() >= p.cutoff_irradiance:  # all pixels at full bandwidth
-            gain = np.full(2, -np.expm1(rate), np.float32)
-            return gain[:0], gain, gain, gain[:0]
+            return np.full(1, -np.expm1(rate), np.float32)
         scale = np.float32(1.0 / p.cutoff_irradiance)
         bounds = np.clip(np.array([0.0, 2.0], (e[:1] * scale).dtype), p.cutoff_min_frac, 1.0)  # frac where clipped
         x, x_ends = np.empty(len(e), bounds.dtype), bounds * rate
         fresh = np.empty(len(e), np.int64)
         n = _rate_exponents(e, scale, bounds, rate, x_ends, x, fresh)
-        return x, x_ends, -np.expm1(x_ends), -np.expm1(x[fresh[:n]])
+        gain = np.empty_like(x)
+        _spread_gains(x, x_ends, -np.expm1(x_ends), -np.expm1(x[fresh[:n]]), gain)
+        return gain
 
     def step(self, irradiance: np.ndarray, t1_us: float) -> np.ndarray:
         """Advance to ``t1_us`` with the new render; returns the step's events (EVENT_DTYPE, unsorted, device µs)."""
@@ -87,26 +88,12 @@ class DvsSensor:
         e32 = np.asarray(e, np.float32)
         knee = np.float32(p.knee)
         log = np.log(np.maximum(e32, knee))
-        lp0, lp1 = self.lp, np.empty_like(self.lp)
-        cand, d = np.empty(len(e), np.int64), np.empty(len(e), np.float32)
-        n = _low_pass_and_compare(
-            log,
-            e32,
-            knee,
-            *self._gain(e, dt * 1e-6),
-            lp0,
-            lp1,
-            self.base,
-            self.leak,
-            np.float32(dt * 1e-6),
-            p.leak_hz > 0,
-            self.theta_on,
-            self.theta_off,
-            cand,
-            d,
-        )
-        cand = cand[:n]
-        events = [self._crossings(cand, lp0[cand], lp1[cand], d[:n], t0, dt)]
+        lp0, lp1, d = self.lp, np.empty_like(self.lp), np.empty_like(self.lp)
+        leak_dt = np.float32(dt * 1e-6 if p.leak_hz > 0 else 0.0)
+        _low_pass(log, e32, knee, self._gain(e, dt * 1e-6), lp0, lp1, self.base, self.leak, leak_dt, d)
+        cand = np.empty(len(e), np.int64)
+        cand = cand[: _beyond_threshold(d, self.theta_on, self.theta_off, cand)]
+        events = [self._crossings(cand, lp0[cand], lp1[cand], d[cand], t0, dt)]
         if p.shot_noise_hz > 0:
             events.append(self._shot_noise(e, lp1, t0, dt))
         self.lp, self.t = lp1, float(t1_us)
@@ -151,35 +138,45 @@ def _rate_exponents(e, scale, bounds, rate, x_ends, x, fresh) -> int:
 
 
 @njit(cache=True, nogil=True)
-def _low_pass_and_compare(
-    log, e, knee, x, x_ends, gain_ends, gain_fresh, lp0, lp1, base, leak, leak_dt, leaks, theta_on, theta_off, cand, d
-) -> int:
-    """One pass of ``log_response``'s linear part, the low-pass step from ``lp0`` into ``lp1`` (gains as
-    ``DvsSensor._gain`` gives them, in ``_rate_exponents``'s order), the leak of ``base`` and the threshold test;
-    the pixels beyond a threshold go to ``cand`` and their distance to ``base`` to ``d``, and their number is
-    returned. The same float32 (for a float64 gain, float64) operations in the same order as the NumPy passes this
-    replaces, so bit for bit equal."""
-    full = len(x) == 0
-    n, k = 0, 0
+def _spread_gains(x, x_ends, gain_ends, gain_fresh, out):
+    """Each pixel's gain into ``out``: that of ``x_ends``, of the pixel before, or the next of ``gain_fresh``."""
+    k = 0
+    for i in range(len(x)):
+        if x[i] == x_ends[0]:
+            out[i] = gain_ends[0]
+        elif x[i] == x_ends[1]:
+            out[i] = gain_ends[1]
+        elif i > 0 and x[i] == x[i - 1]:
+            out[i] = out[i - 1]
+        else:
+            out[i] = gain_fresh[k]
+            k += 1
+
+
+@njit(cache=True, nogil=True)
+def _low_pass(log, e, knee, gain, lp0, lp1, base, leak, leak_dt, d):
+    """``log_response``'s linear part, the low-pass step from ``lp0`` into ``lp1`` (``gain``: one for all pixels or
+    one each), the leak of ``base`` (none for ``leak_dt`` 0: x - 0 is x) and each pixel's distance to it into
+    ``d``, in one pass. The float32 (for a float64 gain, float64) operations of the NumPy passes this replaced, in
+    their order, so bit for bit equal."""
+    every = len(gain) > 1
     for i in range(len(log)):
         target = log[i]
         if e[i] < knee:
             target += (e[i] - knee) / knee
-        if full or x[i] == x_ends[0]:
-            gain = gain_ends[0]
-        elif x[i] == x_ends[1]:
-            gain = gain_ends[1]
-        elif i == 0 or x[i] != x[i - 1]:  # else the gain of the pixel before
-            gain = gain_fresh[k]
-            k += 1
-        lp = np.float32((target - lp0[i]) * gain) + lp0[i]
+        lp = np.float32((target - lp0[i]) * gain[i if every else 0]) + lp0[i]
         lp1[i] = lp
-        if leaks:
-            base[i] -= leak[i] * leak_dt
-        diff = lp - base[i]
-        if diff > theta_on[i] or diff < -theta_off[i]:
-            cand[n] = i
-            d[n] = diff
+        base[i] -= leak[i] * leak_dt
+        d[i] = lp - base[i]
+
+
+@njit(cache=True, nogil=True)
+def _beyond_threshold(d, theta_on, theta_off, out) -> int:
+    """The pixels whose distance ``d`` to base is beyond a threshold into ``out``, in order; returns their number."""
+    n = 0
+    for i in range(len(d)):
+        if d[i] > theta_on[i] or d[i] < -theta_off[i]:
+            out[n] = i
             n += 1
     return n
 
