@@ -112,6 +112,30 @@ def shift_rows(image: np.ndarray, rows: float) -> np.ndarray:
     return image[low] * (1 - frac) + image[high] * frac
 
 
+def _glare_and_shift(image: np.ndarray, glare: np.ndarray, start: int, rows: float) -> np.ndarray:
+    """``shift_rows(image + glare[:, start : start + WIDTH], rows)`` (no glare for ``start`` < 0) in one pass."""
+    source = np.clip(np.arange(image.shape[0]) - rows, 0, image.shape[0] - 1)
+    low = np.floor(source).astype(np.intp)
+    frac = (source - low).astype(np.float32)
+    out = np.empty_like(image)
+    _shift_rows(image, glare, start, low, np.minimum(low + 1, image.shape[0] - 1), frac, out)
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _shift_rows(image, glare, start, low, high, frac, out):
+    """``shift_rows``'s interpolation of the glared image (float32, its operations in its order) into ``out``."""
+    for i in range(out.shape[0]):
+        f, keep = frac[i], F_ONE - frac[i]
+        lo, hi = low[i], high[i]
+        for j in range(out.shape[1]):
+            below, above = image[lo, j], image[hi, j]
+            if start >= 0:
+                below += glare[lo, start + j]
+                above += glare[hi, start + j]
+            out[i, j] = below * keep + above * f
+
+
 class Renderer:
     """Renders irradiance images (float32, HEIGHT x WIDTH) of one road under one light."""
 
@@ -320,11 +344,11 @@ class Renderer:
         if road_mask:
             mask = np.zeros((HEIGHT, WIDTH), np.float32)
             mask[self.g0 :] = (on_road > 0.5) & (image[self.g0 :] == bare)
-        if sprite is not None:
-            image += self.glare_sprite[:, sprite]
         rows = self.fx * np.tan(np.radians(pitch_deg))
         if pitch_deg:
-            image = shift_rows(image, rows)
+            image = _glare_and_shift(image, self.glare_sprite, -1 if sprite is None else sprite.start, rows)
+        elif sprite is not None:
+            image += self.glare_sprite[:, sprite]
         if not road_mask:
             return image
         return image, (shift_rows(mask, rows) if pitch_deg else mask) > 0.5
@@ -335,10 +359,10 @@ class Renderer:
         The per-object scalars are worked out here with NumPy (the same expressions as per object, ``** 2`` and
         ``exp`` included), the pixels by ``_paint_boards`` in one pass per board: a few dozen boards of a few
         hundred pixels each cost more in NumPy call overhead than in arithmetic."""
-        boards = self.roadside
-        every = Billboards(*(np.r_[getattr(boards, f), getattr(traffic, f)] for f in BOARD_FIELDS))
-        phase = np.r_[self.obj_phase, np.zeros(len(traffic.x))]
-        lit_windows = np.r_[self.obj_lit < 0.5, np.zeros(len(traffic.x), bool)]
+        boards, n_traffic = self.roadside, len(traffic.x)
+        every = Billboards(*(np.concatenate((getattr(boards, f), getattr(traffic, f))) for f in BOARD_FIELDS))
+        phase = np.concatenate((self.obj_phase, np.zeros(n_traffic)))
+        lit_windows = np.concatenate((self.obj_lit < 0.5, np.zeros(n_traffic, bool)))
         light, fx = self.light, self.fx
         c, s = np.cos(psi), np.sin(psi)
         dx, dy = every.x - x, every.y - y

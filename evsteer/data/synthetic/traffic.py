@@ -53,11 +53,13 @@ class Traffic:
         gap = float(np.interp(t, self.traj.t, self.lead_gap))
         s_on = self.oncoming_s0 - self.oncoming_speed * t
         near = (s_on > station) & (s_on < station + 200.0) & (road.oncoming_gap[road.index(s_on)] > 0)
-        s = np.r_[station + gap, s_on[near]]
-        lat = np.r_[road.lane[road.index(station + gap)], np.full(near.sum(), road.lane_width / 2)]
+        n_near = int(near.sum())
+        s = np.concatenate(([station + gap], s_on[near]))
+        lat = np.concatenate(([road.lane[road.index(station + gap)]], np.full(n_near, road.lane_width / 2)))
         x, y = road.offset_point(s, lat)
-        size = np.vstack([np.array(self.lead_size)[None], self.oncoming_size[near]])
-        kinds = np.r_[OBJECT_KINDS.index("car_ahead"), np.full(near.sum(), OBJECT_KINDS.index("car_oncoming"))]
+        size = np.concatenate((np.array(self.lead_size)[None], self.oncoming_size[near]))
+        ahead, oncoming = OBJECT_KINDS.index("car_ahead"), OBJECT_KINDS.index("car_oncoming")
+        kinds = np.concatenate(([ahead], np.full(n_near, oncoming)))
         return Billboards(x, y, size[:, 0], size[:, 1], size[:, 2], kinds.astype(np.int64))
 
 
