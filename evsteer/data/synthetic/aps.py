@@ -12,6 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from evsteer.data.synthetic.render import HEIGHT, WIDTH
 
@@ -76,16 +77,42 @@ class ApsSensor:
         self.exposure_us = float(np.clip(wanted, p.exposure_min_us, self.max_exposure_us))
 
     def read(self, mean_irradiance: np.ndarray) -> np.ndarray:
-        """One frame from the irradiance averaged over the current exposure; then update the exposure."""
+        """One frame from the irradiance (float32 or float64) averaged over the current exposure; then update the
+        exposure."""
         p = self.params
         t = self.exposure_us * 1e-6
-        electrons = (mean_irradiance * (p.sensitivity * t) + p.dark_current * t) * self.gain
-        noise_sigma = np.sqrt(electrons + self.read_noise**2)
-        electrons = electrons + noise_sigma * self.rng.standard_normal(electrons.shape, np.float32)
+        noise = self.rng.standard_normal(mean_irradiance.shape, np.float32)
         levels = (1 << p.adc_bits) - 1
-        code = np.clip(np.rint(electrons * (levels / p.full_well)), 0, levels)
-        frame = (code.astype(np.uint16) << (16 - p.adc_bits)).astype(np.uint16)
+        real = mean_irradiance.dtype.type  # the precision NumPy took the Python constants at (NEP 50)
+        code = np.empty(mean_irradiance.shape, real)
+        frame = np.empty(mean_irradiance.shape, np.uint16)
+        _expose(
+            mean_irradiance,
+            real(p.sensitivity * t),
+            real(p.dark_current * t),
+            self.gain,
+            real(self.read_noise**2),
+            noise,
+            real(levels / p.full_well),
+            real(levels),
+            16 - p.adc_bits,
+            code,
+            frame,
+        )
         measured = float(code.mean()) / levels
         ratio = (p.target / max(measured, 1e-4)) ** p.ae_rate
         self.exposure_us = float(np.clip(self.exposure_us * ratio, p.exposure_min_us, self.max_exposure_us))
         return frame
+
+
+@njit(cache=True, nogil=True)
+def _expose(irradiance, electrons_per_unit, dark, gain, read_var, noise, dn_per_electron, levels, shift, code, frame):
+    """Electrons with photon and read noise, clipped and quantised ADC codes (``code``) and the left-aligned frame
+    (``frame``), per pixel in one pass: the NumPy array expressions it replaced, their types and order."""
+    for i in range(irradiance.shape[0]):
+        for j in range(irradiance.shape[1]):
+            electrons = (irradiance[i, j] * electrons_per_unit + dark) * gain[i, j]
+            electrons = electrons + np.sqrt(electrons + read_var) * noise[i, j]
+            c = min(max(np.rint(electrons * dn_per_electron), 0), levels)
+            code[i, j] = c
+            frame[i, j] = np.uint16(c) << shift

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from numba import njit
 from tqdm import tqdm
 
 from evsteer.common import LOG_BAR_INTERVAL_S, atomic_path
@@ -192,7 +193,9 @@ def _simulate(
                 start = next_frame - aps.exposure_us
                 times = np.array([h[0] for h in history], np.float64)
                 weights = window_weights(times, start, next_frame)
-                mean = sum(w * history[i][1] for i, w in enumerate(weights) if w > 0)
+                mean = np.empty(history[0][1].shape)
+                for k, i in enumerate(np.flatnonzero(weights > 0)):
+                    _add_weighted(mean, weights[i], history[i][1], k == 0)
                 lo, hi = device_start + round(start), device_start + round(next_frame)
                 frame_times.append((lo, hi, lo, hi))
                 exposure_us = aps.exposure_us
@@ -212,3 +215,13 @@ def _simulate(
             t = t1
     frames = np.stack(frames) if frames else np.zeros((0, HEIGHT, WIDTH), np.uint16)
     return chunks, frames, np.array(frame_times, np.int64).reshape(-1, 4)
+
+
+@njit(cache=True, nogil=True)
+def _add_weighted(mean, weight, image, first):
+    """``mean = 0 + weight * image`` (``first``) or ``mean += weight * image``, in float64: the terms of Python's
+    ``sum`` over the NumPy products it replaced, in one pass each."""
+    for i in range(image.shape[0]):
+        for j in range(image.shape[1]):
+            term = weight * np.float64(image[i, j])
+            mean[i, j] = 0 + term if first else mean[i, j] + term
