@@ -1,8 +1,10 @@
 """Real-time factor of the synthetic recording generator, per lighting condition, on one core.
 
-Prints recording seconds per wall second (target >= 1.0: faster than real time, at full 346 x 260 resolution with
-events and frames), the events per second produced, and where the time goes (render, DVS, APS, file writing,
-the rest: road, drive, signals, sorting). Run: ``python benchmarks/bench_synth.py [--seconds 6] [--scene urban]``.
+Prints recording seconds per wall second (target >= 3.0 on one core, at full 346 x 260 resolution with events and
+frames: "met" or "NOT met" per condition), the events per second produced, and where the time goes (render, DVS,
+APS, file writing, the rest: config, road, drive, traffic, signals, sorting). A short untimed recording first loads
+the numba kernels, which a generating process does once. Run:
+``python benchmarks/bench_synth.py [--seconds 6] [--scene urban]``.
 """
 
 from __future__ import annotations
@@ -19,6 +21,8 @@ import numpy as np
 from evsteer.data.ddd17 import Recording
 from evsteer.data.synthetic import aps, dvs, recording, render
 from evsteer.data.synthetic.config import condition_names
+
+TARGET = 3.0  # recording seconds per wall second on one core
 
 STAGES = {
     "render": (render.Renderer, "render"),
@@ -55,10 +59,11 @@ def main() -> None:
 
     print(
         f"{'condition':10s} {'rec s':>6s} {'wall s':>7s} {'RTF':>6s} {'Mev/s':>6s} {'km/h':>5s}  "
-        "time share: render / dvs / aps / write / rest"
+        f"time share: render / dvs / aps / write / rest  target {TARGET:g}x"
     )
     ratios = []
     with tempfile.TemporaryDirectory() as tmp:
+        recording.generate_recording(Path(tmp) / "warm-up.hdf5", args.conditions[0], 0.1, args.seed)
         for condition in args.conditions:
             spent.clear()
             path = Path(tmp) / f"{condition}.hdf5"
@@ -76,11 +81,12 @@ def main() -> None:
             ratios.append(ratio)
             print(
                 f"{condition:10s} {args.seconds:6.1f} {wall:7.2f} {ratio:6.2f} {n_events / args.seconds / 1e6:6.3f} "
-                f"{speed:5.0f}  {shares} / {100 * rest / wall:4.1f}%"
+                f"{speed:5.0f}  {shares} / {100 * rest / wall:4.1f}%  {'met' if ratio >= TARGET else 'NOT met'}"
             )
     print(
         f"real-time factor (recording s / wall s, baseline = real time 1.0): min {min(ratios):.2f}, "
-        f"geometric mean {np.exp(np.mean(np.log(ratios))):.2f}"
+        f"geometric mean {np.exp(np.mean(np.log(ratios))):.2f}; target {TARGET:g}x "
+        f"{'met in every condition' if min(ratios) >= TARGET else 'NOT met in every condition'}"
     )
 
 
