@@ -187,7 +187,7 @@ def _simulate(
             step = int(round(1e6 / min(max(hz_min + hz_per_mps * speed, hz_min), hz_max)))
             t1 = min(t + step, end_us)
             image = render(t1)
-            pending.append(dvs.step(image, device_start + t1))
+            pending.append(_time_sorted(dvs.step(image, device_start + t1)))
             history.append((t1, image))
             while next_frame <= t1:
                 start = next_frame - aps.exposure_us
@@ -209,7 +209,9 @@ def _simulate(
                 history.popleft()
             if t1 >= chunk_end or t1 >= end_us:
                 chunk = np.concatenate(pending) if pending else np.zeros(0, EVENT_DTYPE)
-                chunks.append(chunk[np.argsort(chunk["t"], kind="stable")])
+                if not _in_time_order(chunk):  # the steps' events overlap in time (they do not: each ends at t1)
+                    chunk = chunk[np.argsort(chunk["t"], kind="stable")]
+                chunks.append(chunk)
                 pending, chunk_end = [], chunk_end + CHUNK_S * 1e6
             bar.update(t1 - t)
             t = t1
@@ -225,3 +227,33 @@ def _add_weighted(mean, weight, image, first):
         for j in range(image.shape[1]):
             term = weight * np.float64(image[i, j])
             mean[i, j] = 0 + term if first else mean[i, j] + term
+
+
+@njit(cache=True, nogil=True)
+def _time_sorted(events):
+    """``events`` stably sorted by time (counting sort over the step's few thousand µs). Steps sorted so and
+    concatenated in order are the chunk a stable sort of the concatenation gives, at a tenth of its cost."""
+    if len(events) == 0:
+        return events.copy()
+    t0 = t1 = events[0].t
+    for i in range(len(events)):
+        t0, t1 = min(t0, events[i].t), max(t1, events[i].t)
+    start = np.zeros(t1 - t0 + 2, np.int64)
+    for i in range(len(events)):
+        start[events[i].t - t0 + 1] += 1
+    start = np.cumsum(start)
+    out = np.empty_like(events)
+    for i in range(len(events)):
+        k = events[i].t - t0
+        out[start[k]] = events[i]
+        start[k] += 1
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _in_time_order(events) -> bool:
+    """Whether ``events`` are in time order (a chunk of steps each sorted by ``_time_sorted``)."""
+    for i in range(1, len(events)):
+        if events[i].t < events[i - 1].t:
+            return False
+    return True
