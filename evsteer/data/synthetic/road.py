@@ -76,7 +76,8 @@ class Road:
     obj_y: np.ndarray
 
     def index(self, s: float | np.ndarray) -> np.ndarray:
-        return np.clip(np.rint(np.asarray(s) / DS).astype(np.int64), 0, len(self.s) - 1)
+        """The nearest sample to each arc length, clamped to the road (``np.clip``'s wrapper took half the time)."""
+        return np.minimum(np.maximum(np.rint(np.asarray(s) / DS).astype(np.int64), 0), len(self.s) - 1)
 
     def offset_point(self, s: np.ndarray, lat: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
         """World (x, y) of the points ``lat`` m left of the centre line at arc lengths ``s``."""
