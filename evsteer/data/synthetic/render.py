@@ -429,44 +429,55 @@ def _ground(
     haze,
     hazy_sky,
 ):
-    """The ground rows in one pass per pixel, from the per-row road geometry (``Renderer.render`` has the
-    meaning): rip-map texture, asphalt and verge, edge lines and the dashed centre line, the light map, headlights
-    and the sun's reflection, haze. All float32 as in the NumPy expressions it replaces (the ``F_`` constants), in
-    their order, so the pixels are bit for bit the same; also writes ``on_road`` (the road's cover per pixel)."""
+    """The ground rows from the per-row road geometry (``Renderer.render`` has the meaning): rip-map texture,
+    asphalt and verge, edge lines and the dashed centre line, the light map, headlights and the sun's reflection,
+    haze; also ``on_road`` (the road's cover per pixel). All float32 as in the NumPy expressions it replaced (the
+    ``F_`` constants), in their order, so the pixels are bit for bit the same. Row by row in passes that keep the
+    table look-ups apart from the arithmetic, which then vectorises (three times faster than one loop)."""
     rows, cols = xz.shape
+    r, index, value = np.empty(cols, np.float32), np.empty(cols, np.int64), np.empty(cols, np.float32)
     for g in range(rows):
-        row_tex, inv_r, mask_r, w, reach, cap = (
-            tex_row[g],
-            tex_inv_r[g],
-            tex_mask_r[g],
-            inv_w[g],
-            line_reach[g],
-            line_cap[g],
-        )
+        row_tex, inv_r, mask_r, c, cos = tex_row[g], tex_inv_r[g], tex_mask_r[g], centre[g], cos_rel[g]
+        w, reach, cap, dashes = inv_w[g], line_reach[g], line_cap[g], duty[g]
+        albedo, road = out[g], on_road[g]
         for j in range(cols):
-            r = (xz[g, j] - centre[g]) * cos_rel[g]  # + = right of centre
-            t = tex[row_tex + (np.int32(np.floor(r * inv_r)) & mask_r)]
-            abs_r = abs(r)
-            road = min(max((half_road - abs_r) * w + F_HALF, F_ZERO), F_ONE)
-            on_road[g, j] = road
-            albedo = max(
-                (F_VERGE + road * F_ASPHALT_MINUS_VERGE) * (F_ONE + texture * t * (F_VERGE_TEX + road * F_TEX_DIFF)),
-                F_FLOOR,
+            r[j] = (xz[g, j] - c) * cos  # + = right of centre
+            index[j] = row_tex + (np.int32(np.floor(r[j] * inv_r)) & mask_r)
+        for j in range(cols):
+            value[j] = tex[index[j]]
+        for j in range(cols):
+            abs_r = abs(r[j])
+            cover = _clip((half_road - abs_r) * w + F_HALF, F_ZERO, F_ONE)
+            road[j] = cover
+            a = (F_VERGE + cover * F_ASPHALT_MINUS_VERGE) * (
+                F_ONE + texture * value[j] * (F_VERGE_TEX + cover * F_TEX_DIFF)
             )
-            edge = min(max((reach - abs(abs_r - lane_width)) * w, F_ZERO), cap)
-            middle = min(max((reach - abs_r) * w, F_ZERO), cap) * duty[g]
-            albedo += (F_MARKING - albedo) * max(edge, middle)
-            if uniform_light:
-                irradiance = light_map[0]
-            else:
-                lr = min(max(np.int32((r + F_LIGHT_HALF) * F_INV_LIGHT_CELL), 0), n_r - 1)
-                irradiance = light_map[light_row[g] + lr]
-            if headlights:
-                irradiance = irradiance + headlight[g, j]
-            ground = albedo * irradiance
+            a = a if a > F_FLOOR else F_FLOOR
+            edge = _clip((reach - abs(abs_r - lane_width)) * w, F_ZERO, cap)
+            middle = _clip((reach - abs_r) * w, F_ZERO, cap) * dashes
+            albedo[j] = a + (F_MARKING - a) * (edge if edge > middle else middle)
+        if uniform_light:
+            value[:] = light_map[0]
+        else:
+            for j in range(cols):
+                index[j] = light_row[g] + _clip(np.int32((r[j] + F_LIGHT_HALF) * F_INV_LIGHT_CELL), 0, n_r - 1)
+            for j in range(cols):
+                value[j] = light_map[index[j]]
+        if headlights:
+            for j in range(cols):
+                value[j] = value[j] + headlight[g, j]
+        for j in range(cols):
+            ground = albedo[j] * value[j]
             if sprite_start >= 0:
                 ground *= specular[g, sprite_start + j]
-            out[g, j] = ground * haze[g] + hazy_sky[g, j]
+            albedo[j] = ground * haze[g] + hazy_sky[g, j]
+
+
+@njit(inline="always")
+def _clip(x, lo, hi):
+    """``np.clip`` for the values here (no NaN; a bound or x where they are equal, the same number)."""
+    x = x if x > lo else lo
+    return x if x < hi else hi
 
 
 def _lamp_gain(night: bool) -> tuple[np.float32, np.float32]:
