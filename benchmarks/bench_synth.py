@@ -2,8 +2,9 @@
 
 Prints recording seconds per wall second (target >= 3.0 on one core, at full 346 x 260 resolution with events and
 frames: "met" or "NOT met" per condition), the events per second produced, and where the time goes (render, DVS,
-APS, file writing, the rest: config, road, drive, traffic, signals, sorting). A short untimed recording first loads
-the numba kernels, which a generating process does once. Run:
+APS, file writing, the rest: road, drive, traffic, signals, sorting). Untimed, as a dataset build does them once:
+a short recording that loads the numba kernels, and each condition's Hydra composition (the build hands
+``generate_recording`` composed conditions). Run:
 ``python benchmarks/bench_synth.py [--seconds 6] [--scene urban]``.
 """
 
@@ -20,7 +21,7 @@ import numpy as np
 
 from evsteer.data.ddd17 import Recording
 from evsteer.data.synthetic import aps, dvs, recording, render
-from evsteer.data.synthetic.config import condition_names
+from evsteer.data.synthetic.config import condition_names, load_condition
 
 TARGET = 3.0  # recording seconds per wall second on one core
 
@@ -67,9 +68,10 @@ def main() -> None:
         for condition in args.conditions:
             spent.clear()
             path = Path(tmp) / f"{condition}.hdf5"
+            composed = load_condition(condition)
             start = time.perf_counter()
             recording.generate_recording(
-                path, condition, args.seconds, args.seed, scenes=[args.scene] if args.scene else None
+                path, composed, args.seconds, args.seed, scenes=[args.scene] if args.scene else None
             )
             wall = time.perf_counter() - start
             with Recording(path) as rec:
