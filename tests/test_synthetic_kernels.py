@@ -218,10 +218,23 @@ class NumpyDvs(DvsSensor):
         self.lp, self.t = lp_all, float(t1_us)
         return np.concatenate(events)
 
+    def _shot_noise(self, e, lp1, t0, dt):
+        p, n_pix = self.p, len(e)
+        pix = self.rng.integers(0, n_pix, self.rng.poisson(p.shot_noise_hz * n_pix * dt * 1e-6))
+        brightness = np.clip(e[pix] / p.shot_white, 0.0, 1.0)
+        pix = np.unique(pix[self.rng.random(len(pix)) < 1.0 - 0.75 * brightness])
+        t = np.rint(t0 + self.rng.random(len(pix)) * dt)
+        on = self.rng.random(len(pix)) < 0.5
+        self.base[pix], self.last_t[pix] = lp1[pix], t
+        out = np.empty(len(pix), EVENT_DTYPE)
+        out["t"], out["y"], out["x"], out["p"] = t, pix // WIDTH, pix % WIDTH, on
+        return out
+
 
 @pytest.mark.parametrize(("condition", "dtype"), [("day", np.float32), ("night", np.float32), ("evening", float)])
 def test_dvs_kernels_equal_the_array_code(condition, dtype):
-    """Full bandwidth by day, clipped and repeated exponents at night, a float64 irradiance (as calibrate feeds)."""
+    """Full bandwidth by day, clipped and repeated exponents and shot noise at night, a float64 irradiance (as
+    calibrate feeds)."""
     params = load_condition(condition).dvs
     rng = np.random.default_rng(3)
     light = 2.0 if condition == "day" else 0.01  # by day no pixel below full bandwidth

@@ -111,16 +111,10 @@ class DvsSensor:
         n_pix = len(e)
         n_cand = self.rng.poisson(p.shot_noise_hz * n_pix * dt * 1e-6)
         pix = self.rng.integers(0, n_pix, n_cand)
-        brightness = np.clip(e[pix] / p.shot_white, 0.0, 1.0)
-        keep = self.rng.random(n_cand) < 1.0 - 0.75 * brightness
-        pix = np.unique(pix[keep])
-        t = np.rint(t0 + self.rng.random(len(pix)) * dt)
-        on = self.rng.random(len(pix)) < 0.5
-        self.base[pix] = lp1[pix]
-        self.last_t[pix] = t
-        out = np.empty(len(pix), EVENT_DTYPE)
-        out["t"], out["y"], out["x"], out["p"] = t, pix // WIDTH, pix % WIDTH, on
-        return out
+        constants = np.array([p.shot_white, 0.0, 0.75, 1.0], e.dtype)  # at e's precision, as NumPy took them
+        pix = _noisy_pixels(pix, e, constants, self.rng.random(n_cand))
+        t, on = self.rng.random(len(pix)), self.rng.random(len(pix))
+        return _shot_events(pix, t, on, t0, dt, lp1, self.base, self.last_t)
 
 
 @njit(cache=True, nogil=True)
@@ -225,4 +219,42 @@ def _crossings(idx, lp0, lp1, d, base, last_t, theta_on, theta_off, refr, t0, dt
             event.t = np.int64(np.rint(t0 + frac * dt))
             event.y, event.x, event.p = idx[j] // WIDTH, idx[j] % WIDTH, d[j] > 0
             e += 1
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _noisy_pixels(pix, e, constants, u):
+    """The candidates ``pix`` that fire (``u < 1 - 0.75 clip(e / white, 0, 1)``, ``constants`` white, 0, 0.75, 1),
+    sorted and distinct as ``np.unique`` gives them: the NumPy code's operations and types, without its dozen calls
+    on a few hundred values."""
+    white, zero, three_quarters, one = constants[0], constants[1], constants[2], constants[3]
+    kept = np.empty(len(pix), np.int64)
+    n = 0
+    for k in range(len(pix)):
+        brightness = min(max(e[pix[k]] / white, zero), one)
+        if u[k] < one - three_quarters * brightness:
+            kept[n] = pix[k]
+            n += 1
+    kept = np.sort(kept[:n])
+    m = 0
+    for k in range(n):
+        if k == 0 or kept[k] != kept[m - 1]:
+            kept[m] = kept[k]
+            m += 1
+    return kept[:m]
+
+
+@njit(cache=True, nogil=True)
+def _shot_events(pix, u_t, u_on, t0, dt, lp1, base, last_t):
+    """The noise events of ``pix`` at ``rint(t0 + u_t dt)``, ON where ``u_on < 0.5``; their base and last event
+    time set as an event does."""
+    out = np.empty(len(pix), EVENT_DTYPE)
+    for k in range(len(pix)):
+        i = pix[k]
+        t = np.rint(t0 + u_t[k] * dt)
+        base[i] = lp1[i]
+        last_t[i] = t
+        event = out[k]
+        event.t = np.int64(t)
+        event.y, event.x, event.p = i // WIDTH, i % WIDTH, u_on[k] < 0.5
     return out
