@@ -5,7 +5,7 @@ frames: "met" or "NOT met" per condition), the events per second produced, and w
 APS, file writing, the rest: road, drive, traffic, signals, sorting). Untimed, as a dataset build does them once:
 a short recording that loads the numba kernels, and each condition's Hydra composition (the build hands
 ``generate_recording`` composed conditions). Run:
-``python benchmarks/bench_synth.py [--seconds 6] [--scene urban]``.
+``python benchmarks/bench_synth.py [--seconds 6] [--scene urban] [--json FILE]``.
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
+from report import Figures, json_argument, print_machine
 
 from evsteer.data.ddd17 import Recording
 from evsteer.data.synthetic import aps, dvs, recording, render
@@ -51,8 +52,11 @@ def main() -> None:
     parser.add_argument(
         "--scene", choices=["urban", "rural", "highway"], help="one scene type (default: the seed's pick)"
     )
+    json_argument(parser)
     args = parser.parse_args()
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+    print_machine()
+    figures = Figures("bench_synth")
     spent = defaultdict(float)
     for stage, (cls, name) in STAGES.items():
         setattr(cls, name, timed(spent, stage, getattr(cls, name)))
@@ -85,6 +89,9 @@ def main() -> None:
                 f"{condition:10s} {args.seconds:6.1f} {wall:7.2f} {ratio:6.2f} {n_events / args.seconds / 1e6:6.3f} "
                 f"{speed:5.0f}  {shares} / {100 * rest / wall:4.1f}%  {'met' if ratio >= TARGET else 'NOT met'}"
             )
+    for condition, ratio in zip(args.conditions, ratios):
+        figures.add(f"generator, {condition}", ratio, "x real time", "real time", 1.0, TARGET)
+    figures.write(args.json)
     print(
         f"real-time factor (recording s / wall s, baseline = real time 1.0): min {min(ratios):.2f}, "
         f"geometric mean {np.exp(np.mean(np.log(ratios))):.2f}; target {TARGET:g}x "

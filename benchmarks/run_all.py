@@ -27,7 +27,7 @@ ROOT = HERE.parent
 BENCHMARKS = {  # script: (arguments, --quick arguments)
     "bench_prepare": ([], ["--repeat", "2", "--recordings", "1"]),
     "bench_decode": (["--seconds", "30"], ["--seconds", "5"]),
-    "bench_synth": (["--seconds", "6"], ["--seconds", "2"]),
+    "bench_synth": (["--seconds", "20"], ["--seconds", "2"]),
     "bench_train": ([], ["--steps", "4", "--repeats", "2"]),
 }
 
