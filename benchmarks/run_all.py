@@ -15,6 +15,7 @@ import json
 import subprocess
 import sys
 import tempfile
+import textwrap
 import time
 from datetime import UTC, datetime
 from pathlib import Path
@@ -23,6 +24,7 @@ from report import machine
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
+WIDTH = 118  # the project's Markdown line length
 
 BENCHMARKS = {  # script: (arguments, --quick arguments)
     "bench_prepare": ([], ["--repeat", "2", "--recordings", "1"]),
@@ -103,18 +105,24 @@ def main() -> None:
             results[name] = run(name, BENCHMARKS[name][1 if args.quick else 0], log)
     versions = ", ".join(f"{k} {v}" for k, v in info.items() if k not in ("cpu", "cores", "load"))
     loads = "; ".join(f"{n} {r['machine']['load']}" for n, r in results.items())
-    lines = [
-        "# Benchmarks",
-        "",
+    intro = (
         f"Written by `python benchmarks/run_all.py{' --quick' if args.quick else ''}` at commit {code} on "
         f"{started:%Y-%m-%d %H:%M} UTC, in {sum(r['seconds'] for r in results.values()) / 60:.1f} min. Each "
         "benchmark ran in a fresh process, alone, and measured its baselines in the same process; the full output "
-        f"is in `{log_path.name}` beside this file (not committed).",
+        f"is in `{log_path.name}` beside this file (not committed)."
+    )
+    bullets = [
+        f"Machine: {info['cpu']}, {info['cores']} cores.",
+        f"Load average (1, 5, 15 min) when each benchmark started: {loads}.",
+        f"Versions: {versions}.",
+        "Figures from another machine are not comparable: rerun this script there.",
+    ]
+    lines = [
+        "# Benchmarks",
         "",
-        f"- Machine: {info['cpu']}, {info['cores']} cores.",
-        f"- Load average (1, 5, 15 min) when each benchmark started: {loads}.",
-        f"- Versions: {versions}.",
-        "- Figures from another machine are not comparable: rerun this script there.",
+        textwrap.fill(intro, WIDTH),
+        "",
+        *(textwrap.fill(b, WIDTH, initial_indent="- ", subsequent_indent="  ") for b in bullets),
         "",
         *table(results),
         "",
