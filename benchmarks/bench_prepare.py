@@ -30,7 +30,7 @@ import numpy as np
 from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
-from report import Figures, json_argument, print_machine
+from report import Figures, best_of, json_argument, print_machine
 
 from evsteer.common import SENSOR_HEIGHT as H
 from evsteer.common import SENSOR_WIDTH as W
@@ -55,16 +55,6 @@ def random_events(n: int, t0: int, t1: int, rng: np.random.Generator) -> np.ndar
     ev["y"] = rng.integers(0, H, n)
     ev["p"] = rng.integers(0, 2, n)
     return ev
-
-
-def best_of(fn, repeat: int) -> float:
-    fn()  # warm up (first touches of fresh memory are slow on virtual machines)
-    times = []
-    for _ in range(repeat):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return min(times)
 
 
 def histogram2d_per_polarity(events: np.ndarray, edges: np.ndarray) -> np.ndarray:

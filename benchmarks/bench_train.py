@@ -20,7 +20,7 @@ import warnings
 import pytorch_lightning as pl
 import torch
 from hydra.utils import instantiate
-from report import Figures, json_argument, print_machine
+from report import Figures, best_of, json_argument, print_machine
 from torch.utils.data import DataLoader, Dataset
 
 from evsteer.data.prepare import prepare
@@ -126,14 +126,8 @@ def evaluation_rate(cfg, shape, memory_format: torch.memory_format, repeats: int
     module = make_module(cfg, shape).eval().to(memory_format=memory_format)
     size, length = cfg.data.eval_batch_size, cfg.model.sequence_length
     x = torch.rand((size, length, *shape) if length else (size, *shape))
-    best = float("inf")
     with torch.inference_mode():
-        module(x)
-        for _ in range(repeats):
-            start = time.perf_counter()
-            module(x)
-            best = min(best, time.perf_counter() - start)
-    return size / best
+        return size / best_of(lambda: module(x), repeats)
 
 
 def loader_rate(cfg, seconds: float = 10.0) -> tuple[float, tuple[int, int, int]]:

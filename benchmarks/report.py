@@ -1,5 +1,5 @@
 """What every benchmark prints and hands to ``run_all.py``: the machine, the versions, and each figure beside the
-baseline measured in the same run, its ratio and its target.
+baseline measured in the same run, its ratio and its target; and how they time a call (``best_of``).
 
 Figures from different machines are not comparable: each benchmark prints the CPU model, the cores it may use, the
 load average when it started and the versions of the libraries that decide its speed, so that a figure quoted
@@ -12,6 +12,8 @@ import argparse
 import json
 import os
 import platform
+import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from importlib import metadata
 from pathlib import Path
@@ -41,6 +43,18 @@ def machine() -> dict[str, str]:
         except metadata.PackageNotFoundError:
             info[name] = "not installed"
     return info
+
+
+def best_of(fn: Callable[[], object], repeat: int) -> float:
+    """The least of ``repeat`` timed calls of ``fn``, after one untimed call (first touches of fresh memory and
+    one-time starts are slow on virtual machines)."""
+    fn()
+    times = []
+    for _ in range(repeat):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return min(times)
 
 
 def print_machine() -> None:

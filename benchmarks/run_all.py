@@ -22,6 +22,8 @@ from pathlib import Path
 
 from report import machine
 
+from evsteer.training.tracking import code_version
+
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 WIDTH = 118  # the project's Markdown line length
@@ -32,20 +34,6 @@ BENCHMARKS = {  # script: (arguments, --quick arguments)
     "bench_synth": (["--seconds", "20"], ["--seconds", "2"]),
     "bench_train": ([], ["--steps", "4", "--repeats", "2"]),
 }
-
-
-def commit() -> str:
-    try:
-        sha = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True)
-        dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--", "evsteer", "benchmarks", "conf"],
-            cwd=ROOT,
-            capture_output=True,
-            text=True,
-        )
-        return sha.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "") if sha.returncode == 0 else "unknown"
-    except OSError:
-        return "unknown"
 
 
 def run(name: str, arguments: list[str], log) -> dict:
@@ -96,7 +84,8 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="shorter measurements (not for the committed table)")
     args = parser.parse_args()
     names = args.only or list(BENCHMARKS)
-    info, code, started = machine(), commit(), datetime.now(UTC)
+    info, started = machine(), datetime.now(UTC)
+    code = code_version(("evsteer", "benchmarks", "conf"))
     results = {}
     log_path = args.out.with_suffix(".log")
     with log_path.open("w") as log:

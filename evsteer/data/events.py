@@ -8,6 +8,7 @@ import numpy as np
 from numba import njit
 
 from evsteer.common import SENSOR_HEIGHT, SENSOR_WIDTH
+from evsteer.data.frames import crop
 
 COUNT_MAX = np.iinfo(np.uint16).max
 
@@ -82,10 +83,9 @@ def binned_event_histograms(
     down by whole blocks to ``size = (height, width)``, counted straight into the output cells in the same one
     pass: equal to ``sum_resize(crop(event_histograms(...)))`` saturated at 65535, at a quarter of the memory
     traffic for a 2 x 2 block. The size must divide the crop."""
-    top, left, crop_h, crop_w = (0, 0, height, width) if box is None else (int(v) for v in box)
+    crop_h, crop_w = crop(np.empty((height, width), np.uint8), box).shape  # the box checked as crop() checks it
+    top, left = (0, 0) if box is None else (int(box[0]), int(box[1]))
     out_h, out_w = (int(v) for v in size)
-    if top < 0 or left < 0 or top + crop_h > height or left + crop_w > width or crop_h <= 0 or crop_w <= 0:
-        raise ValueError(f"crop {tuple(box)} does not fit a {width} x {height} sensor")
     if out_h <= 0 or out_w <= 0 or crop_h % out_h or crop_w % out_w:
         raise ValueError(f"output size {out_h} x {out_w} does not divide the {crop_h} x {crop_w} crop into blocks")
     return _histograms(

@@ -90,10 +90,10 @@ def config_hash(cfg: DictConfig, exclude: Sequence[str] = BOOKKEEPING_KEYS) -> s
 
 
 @functools.cache
-def code_version() -> str:
-    """The commit the code runs from (``-dirty`` when its code or configs differ from it, new files included), or
-    ``unknown``; read once per
-    process, when the code was loaded, so that every job of a sweep names the code it really ran."""
+def code_version(paths: tuple[str, ...] = ("evsteer", "conf", "experiments")) -> str:
+    """The commit the code runs from (``-dirty`` when the files under ``paths`` differ from it, new files included),
+    or ``unknown``; read once per process, when the code was loaded, so that every job of a sweep names the code it
+    really ran."""
     root = Path(__file__).resolve().parents[2]
     try:
         commit = subprocess.run(
@@ -101,7 +101,7 @@ def code_version() -> str:
         ).stdout.strip()
         dirty = bool(
             subprocess.run(
-                ["git", "status", "--porcelain", "--", "evsteer", "conf", "experiments"],
+                ["git", "status", "--porcelain", "--", *paths],
                 cwd=root,
                 capture_output=True,
                 text=True,

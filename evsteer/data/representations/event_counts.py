@@ -17,11 +17,12 @@ from evsteer.common import SENSOR_HEIGHT, SENSOR_WIDTH
 from evsteer.data.events import EVENT_SCALINGS, binned_event_histograms, event_histograms, scale_counts
 from evsteer.data.frames import crop, sum_resize, to_uint16
 from evsteer.data.representations.base import Representation
-from evsteer.data.settings import RecordingSpec, one_of, positive
+from evsteer.data.settings import one_of, positive
 
 if TYPE_CHECKING:
     from evsteer.data.cache import WindowGrid
     from evsteer.data.ddd17 import Recording
+    from evsteer.data.settings import RecordingSpec
 
 HIST_BINS = 256  # per-window histogram of count values 0..254, last bin = 255 and above (for the percentile clip)
 

@@ -105,20 +105,23 @@ def _level(footprint: np.ndarray) -> np.ndarray:
 def shift_rows(image: np.ndarray, rows: float) -> np.ndarray:
     """``image`` moved down by ``rows`` (fractional, linear interpolation; the edge rows repeat): a small pitch of
     the camera, which turns all rays by the same angle, moves the whole image by ``fx tan(angle)`` rows."""
-    source = np.clip(np.arange(image.shape[0]) - rows, 0, image.shape[0] - 1)
-    low = np.floor(source).astype(np.intp)
-    high = np.minimum(low + 1, image.shape[0] - 1)
-    frac = (source - low).astype(np.float32)[:, None]
+    low, high, frac = _row_sources(image.shape[0], rows)
+    frac = frac[:, None]
     return image[low] * (1 - frac) + image[high] * frac
+
+
+def _row_sources(n: int, rows: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For each of ``n`` rows moved down by ``rows``: the source rows below and above (edges repeat) and the float32
+    weight of the one above."""
+    source = np.clip(np.arange(n) - rows, 0, n - 1)
+    low = np.floor(source).astype(np.intp)
+    return low, np.minimum(low + 1, n - 1), (source - low).astype(np.float32)
 
 
 def _glare_and_shift(image: np.ndarray, glare: np.ndarray, start: int, rows: float) -> np.ndarray:
     """``shift_rows(image + glare[:, start : start + WIDTH], rows)`` (no glare for ``start`` < 0) in one pass."""
-    source = np.clip(np.arange(image.shape[0]) - rows, 0, image.shape[0] - 1)
-    low = np.floor(source).astype(np.intp)
-    frac = (source - low).astype(np.float32)
     out = np.empty_like(image)
-    _shift_rows(image, glare, start, low, np.minimum(low + 1, image.shape[0] - 1), frac, out)
+    _shift_rows(image, glare, start, *_row_sources(image.shape[0], rows), out)
     return out
 
 
