@@ -14,6 +14,10 @@ from torch import nn
 from evsteer.metrics import steering_metrics
 
 
+class NonFiniteMetricsError(FloatingPointError):
+    """A run's loss or metrics are NaN or infinite: the run fails rather than leave a result that looks done."""
+
+
 class InverseTimeDecay:
     """Keras' ``decay`` argument as an ``LambdaLR`` factor: lr = lr_0 / (1 + decay * step) (the released code),
     optionally ramped up linearly over the first ``warmup_steps`` steps, so that the first Adam steps of a
@@ -106,6 +110,15 @@ class SteeringRegressor(pl.LightningModule):
         loss = self.loss(self(batch["x"]), batch["y"], self.current_epoch)
         self.log("train/loss", loss, on_step=False, on_epoch=True, batch_size=len(batch["y"]))
         return loss
+
+    def on_train_epoch_end(self) -> None:
+        """Fail the run at the first epoch whose training loss is NaN or infinite: nothing after it can be valid."""
+        loss = self.trainer.callback_metrics.get("train/loss")
+        if loss is not None and not torch.isfinite(loss):
+            raise NonFiniteMetricsError(
+                f"train/loss is {loss.item()} in epoch {self.current_epoch}: the training samples hold NaN or "
+                f"infinite inputs or labels, or training diverged (try a lower optimizer.lr)"
+            )
 
     def _eval_step(self, batch: dict[str, torch.Tensor], stage: str) -> None:
         pred = self(batch["x"])

@@ -8,14 +8,18 @@ from __future__ import annotations
 
 import csv
 import functools
+import logging
+import math
 import os
 import shlex
+import socket
 import subprocess
 import sys
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import psutil
 from hydra.experimental.callback import Callback
 from hydra.utils import get_class
 from mlflow.exceptions import MlflowException
@@ -23,6 +27,8 @@ from mlflow.tracking import MlflowClient
 from omegaconf import DictConfig, OmegaConf
 
 from evsteer.common import stable_hash
+
+log = logging.getLogger(__name__)
 
 # Keys that say where things go or how fast they run, not what is computed: left out of ``config_hash``.
 BOOKKEEPING_KEYS = (
@@ -151,7 +157,7 @@ def run_tags(cfg: DictConfig) -> dict[str, str]:
 
 def finished_run(client: MlflowClient, experiment_id: str, tags: Mapping[str, str]) -> Any | None:
     """The latest finished run that computed this config (same ``config_hash`` and the same effective init: a
-    random-init fallback never stands in for ImageNet weights) and has test metrics, if any."""
+    random-init fallback never stands in for ImageNet weights) and has finite test metrics, if any."""
     runs = client.search_runs(
         [experiment_id],
         filter_string=f"tags.config_hash = '{tags['config_hash']}' and attributes.status = 'FINISHED'",
@@ -162,11 +168,61 @@ def finished_run(client: MlflowClient, experiment_id: str, tags: Mapping[str, st
             r
             for r in runs
             if "test/rmse_deg" in r.data.metrics
+            and not non_finite(final_metrics(r.data.metrics))
             and not r.data.tags.get("unavailable")
             and r.data.tags.get("init_effective") == tags.get("init_effective")
         ),
         None,
     )
+
+
+def non_finite(metrics: Mapping[str, float]) -> list[str]:
+    """The keys of the NaN or infinite values (MLflow's SQL store keeps an infinite metric as +-float max)."""
+    return sorted(k for k, v in metrics.items() if not math.isfinite(v) or abs(v) >= sys.float_info.max)
+
+
+def process_tags() -> dict[str, str]:
+    """This process as run tags (``host``, ``pid`` and its start time ``pid_started``), so that a later start can
+    tell a run whose process died (or whose pid now belongs to another process) from one still running."""
+    me = psutil.Process()
+    return {"host": socket.gethostname(), "pid": str(me.pid), "pid_started": repr(me.create_time())}
+
+
+def process_alive(pid: int, started: float) -> bool:
+    """Whether process ``pid`` runs and is the one that started at ``started`` (not a later one given its pid);
+    the start times of one process, read by two processes, may differ by the rounding of the boot time."""
+    try:
+        process = psutil.Process(pid)
+        return process.status() != psutil.STATUS_ZOMBIE and abs(process.create_time() - started) < 1.0
+    except psutil.NoSuchProcess:
+        return False
+    except psutil.AccessDenied:  # cannot tell: leave its run alone
+        return True
+
+
+def mark_dead_runs_killed(client: MlflowClient, experiment_id: str) -> list[str]:
+    """Mark KILLED, with a log line each, the RUNNING runs of this host whose process is gone (killed with SIGKILL,
+    or its machine went down); runs of other hosts, or without process tags, are left alone. Returns their ids."""
+    host = socket.gethostname()
+    runs = client.search_runs(
+        [experiment_id], filter_string=f"attributes.status = 'RUNNING' and tags.host = '{host}'", max_results=50_000
+    )
+    dead = [
+        r
+        for r in runs
+        if {"pid", "pid_started"} <= r.data.tags.keys()
+        and not process_alive(int(r.data.tags["pid"]), float(r.data.tags["pid_started"]))
+    ]
+    for run in dead:
+        client.set_terminated(run.info.run_id, "KILLED")
+        log.warning(
+            "run %s (%s) was left RUNNING by process %s on %s, which is gone: marked KILLED",
+            run.info.run_id,
+            run.info.run_name,
+            run.data.tags["pid"],
+            host,
+        )
+    return [r.info.run_id for r in dead]
 
 
 def final_metrics(metrics: Mapping[str, float]) -> dict[str, float]:

@@ -32,7 +32,8 @@ from evsteer.paths import CONF_DIR
 from evsteer.probe import linear_probe
 from evsteer.training import tracking
 from evsteer.training.datamodule import SteeringDataModule
-from evsteer.training.module import SteeringRegressor
+from evsteer.training.module import NonFiniteMetricsError, SteeringRegressor
+from evsteer.training.signals import Killed, StopOnSignals
 
 log = logging.getLogger(__name__)
 
@@ -126,13 +127,42 @@ def training_split_metrics(
     return {f"train/{name}": value for name, value in steering_metrics(truth, prediction).items()}
 
 
+def open_experiment(cfg: DictConfig) -> tuple[MlflowClient, str]:
+    """The client and the experiment id for a new run, once the runs that dead processes of this host left
+    RUNNING are marked KILLED."""
+    logger = cfg.logger
+    experiment_id = tracking.ensure_experiment(logger.tracking_uri, logger.experiment_name, logger.artifact_location)
+    client = MlflowClient(tracking_uri=logger.tracking_uri)
+    tracking.mark_dead_runs_killed(client, experiment_id)
+    return client, experiment_id
+
+
+def check_finite(name: str, metrics: dict[str, float]) -> None:
+    """Refuse NaN or infinite final metrics, naming them, so that the run ends FAILED and no sweep adopts it."""
+    bad = tracking.non_finite(metrics)
+    if bad:
+        values = ", ".join(f"{key}={metrics[key]}" for key in bad)
+        raise NonFiniteMetricsError(
+            f"{name}: non-finite metrics {values}: the samples hold NaN or infinite inputs or labels, or training "
+            f"diverged (try a lower optimizer.lr); the run is marked FAILED"
+        )
+
+
 def train(cfg: DictConfig) -> dict[str, float]:
     """One run of the composed config; returns its final metrics (``tracking.final_metrics``): the best
     checkpoint's on the test and the training split, and the linear probe's.
 
     In a table sweep a cell that already has a finished run of the same config is not trained again (the run is
-    counted in this sweep too), and a cell that cannot run (ImageNet weights unavailable) is recorded as such."""
+    counted in this sweep too), and a cell that cannot run (ImageNet weights unavailable) is recorded as such.
+    SIGTERM or SIGINT ends the run KILLED and raises ``Killed`` (exit code 128 + signal number); NaN or infinite
+    metrics end it FAILED (``NonFiniteMetricsError``)."""
     check_config(cfg)
+    with StopOnSignals() as stop:
+        return _train(cfg, stop)
+
+
+def _train(cfg: DictConfig, stop: StopOnSignals) -> dict[str, float]:
+    """``train`` with its signal handlers in place."""
     tags = tracking.run_tags(cfg)
     weights = init_weights(cfg)
     if weights.fell_back:
@@ -140,10 +170,7 @@ def train(cfg: DictConfig) -> dict[str, float]:
     unavailable = weights.unavailable
     in_table = OmegaConf.select(cfg, "table") is not None
     if in_table:
-        experiment_id = tracking.ensure_experiment(
-            cfg.logger.tracking_uri, cfg.logger.experiment_name, cfg.logger.artifact_location
-        )
-        client = MlflowClient(tracking_uri=cfg.logger.tracking_uri)
+        client, experiment_id = open_experiment(cfg)
         if unavailable:
             tracking.record_unavailable(client, experiment_id, tags, unavailable.split(":")[0])
             log.warning("%s: %s", tracking.run_name(tags), unavailable)
@@ -165,8 +192,9 @@ def train(cfg: DictConfig) -> dict[str, float]:
     data = prepare(cfg.dataset, cfg.subset.name, cfg.modality, cfg.preparation)
     datamodule = SteeringDataModule(data, **cfg.data, sequence_length=cfg.model.sequence_length, seed=cfg.seed)
     module = build_module(cfg, data, weights.imagenet_state)
-    tracking.ensure_experiment(cfg.logger.tracking_uri, cfg.logger.experiment_name, cfg.logger.artifact_location)
-    logger = instantiate(cfg.logger, run_name=tracking.run_name(tags), tags=tags)
+    if not in_table:
+        open_experiment(cfg)
+    logger = instantiate(cfg.logger, run_name=tracking.run_name(tags), tags={**tags, **tracking.process_tags()})
     callbacks = [instantiate(c) for c in cfg.callbacks.values()]
     progress = cfg.trainer.enable_progress_bar and sys.stdout.isatty()  # in a log file, bars are escape codes
     trainer = instantiate(
@@ -183,10 +211,13 @@ def train(cfg: DictConfig) -> dict[str, float]:
         logger.log_metrics(probe.metrics())
         log.info("\n".join(probe.report()))
         trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.ckpt_path)
+        stop.check()
         client.update_run(run_id, status="RUNNING")  # fit's teardown marked the run finished; the test is to come
         trainer.test(module, datamodule=datamodule, ckpt_path="best")
+        stop.check()
         test = {k: float(v) for k, v in trainer.callback_metrics.items() if k.startswith("test/")}
         train_split = training_split_metrics(trainer, module, datamodule)
+        stop.check()
         logger.log_metrics(train_split)
         predictions = tracking.write_predictions(
             output_dir / "test_predictions.csv",
@@ -195,11 +226,18 @@ def train(cfg: DictConfig) -> dict[str, float]:
             recordings=data.info.get("recordings"),
         )
         client.log_artifact(run_id, str(predictions))
-    except BaseException:
-        client.set_terminated(run_id, "FAILED")
+        final = {**test, **train_split, **probe.metrics()}
+        check_finite(tracking.run_name(tags), final)
+    except BaseException as exc:
+        killed = exc if isinstance(exc, Killed) else stop.killed()
+        client.set_terminated(run_id, "KILLED" if killed else "FAILED")
+        if killed is not None:
+            log.warning("%s: %s, run %s marked KILLED", tracking.run_name(tags), killed, run_id)
+        if killed is not None and killed is not exc:
+            raise killed from exc  # Lightning's SIGTERMException exits 0
         raise
     client.set_terminated(run_id, "FINISHED")
-    return {**test, **train_split, **probe.metrics()}
+    return final
 
 
 tracking.code_version()  # the commit of the code this process loaded
