@@ -51,7 +51,10 @@ def overrides(root: Path, data_dir: Path, *extra: str) -> list[str]:
 
 
 def store(root: Path) -> MlflowClient:
-    return MlflowClient(tracking_uri=f"sqlite:///{root}/mlflow.db")
+    """A client of the store under ``root``, its schema made now, before a child process can race on it."""
+    client = MlflowClient(tracking_uri=f"sqlite:///{root}/mlflow.db")
+    client.search_experiments()
+    return client
 
 
 def start_train(root: Path, data_dir: Path, log: Path) -> subprocess.Popen:
