@@ -2,6 +2,8 @@
 
 The store is ``logger.tracking_uri`` (``sqlite:///<project root>/mlflow.db`` by default, or a server URI); each
 dataset has its own experiment whose artifact location is pinned when it is created (``logger.artifact_location``).
+Each run names the process that trains it (host, pid and its start time), so that a later start can mark KILLED the
+runs that a dead process left RUNNING.
 """
 
 from __future__ import annotations
