@@ -5,8 +5,10 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import multiprocessing
 import os
+import re
 import secrets
 import sys
 from collections.abc import Callable, Iterable, Iterator, Sequence
@@ -15,11 +17,16 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, TypeVar
 
+import psutil
 from tqdm import tqdm
 
 SENSOR_HEIGHT = 260  # DAVIS346: pixel rows ...
 SENSOR_WIDTH = 346  # ... and columns, for APS frames and DVS events alike
 LOG_BAR_INTERVAL_S = 30.0  # tqdm's mininterval where stderr is no terminal (a log file): a bar line at most this often
+START_TIME_SLACK_S = 2.0  # process start times are only as exact as the boot time the kernel gives (whole seconds)
+WRITER_PID = re.compile(r"\.(\d+)-[0-9a-f]+\.tmp")  # the writer's pid in a ``temporary_path`` name
+
+log = logging.getLogger(__name__)
 
 Job = TypeVar("Job")
 Result = TypeVar("Result")
@@ -98,3 +105,35 @@ def stable_hash(material: Any) -> str:
 def leftover_temporaries(folder: str | os.PathLike, pattern: str = "*") -> Iterable[Path]:
     """Temporary files that ``atomic_path`` left in ``folder`` (a killed process cannot remove its own)."""
     return Path(folder).glob(f".{pattern}.tmp*")
+
+
+def writer_gone(temporary: Path) -> bool:
+    """Whether the process named in ``temporary``'s name can no longer be writing it: no process has its pid, it
+    is a zombie, or the pid now belongs to a process started after the file was last written (the pid was reused).
+    A name without a pid, or a writer that cannot be looked at, counts as alive: when in doubt, keep the file."""
+    match = WRITER_PID.search(temporary.name)
+    if match is None:
+        return False
+    try:
+        writer = psutil.Process(int(match.group(1)))
+        if writer.status() == psutil.STATUS_ZOMBIE:
+            return True
+        started = writer.create_time()
+        written = temporary.stat().st_mtime
+    except psutil.NoSuchProcess:
+        return True
+    except (psutil.AccessDenied, FileNotFoundError):
+        return False
+    return started > written + START_TIME_SLACK_S
+
+
+def remove_stale_temporaries(folder: str | os.PathLike, pattern: str = "*") -> list[Path]:
+    """Remove the temporaries in ``folder`` (those of ``pattern``) whose writer is gone, as a writer does before it
+    starts there, and return them; a live writer's temporary is kept. The pids are this host's: a folder that
+    processes on other hosts write into needs those hosts' writers finished first."""
+    removed = [tmp for tmp in leftover_temporaries(folder, pattern) if writer_gone(tmp)]
+    for tmp in removed:
+        tmp.unlink(missing_ok=True)
+    if removed:
+        log.info("removed %d temporary file(s) of killed writers in %s", len(removed), folder)
+    return removed

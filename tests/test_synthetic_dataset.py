@@ -14,7 +14,6 @@ from PIL import Image
 
 import evsteer.data.synthetic.dataset as synth_dataset
 import evsteer.data.synthetic.recording as synth_recording
-from evsteer.common import temporary_path
 from evsteer.data.manifest import SUBSETS, read_manifest
 from evsteer.data.synthetic import SyntheticDataset, compose_config, generate_recording, load_condition
 from evsteer.data.synthetic.cli import synthesize
@@ -163,9 +162,12 @@ def test_interrupted_generation_is_never_taken_as_complete(tmp_path, monkeypatch
     assert all(not p.name.startswith("rec") for p in calls)  # only temporary names are ever written
     assert not (root / "manifest.csv").exists() and not dataset.is_complete()
     assert not list(root.glob(".*tmp*"))
-    # a killed process leaves its temporary file behind: still not complete, and cleaned up by the next run
-    leftover = temporary_path(root / dataset.plan()[1].file)
-    leftover.write_bytes(b"partial")
+    # a killed process leaves its temporary file behind: still not complete, and cleaned up by the next run (a
+    # live writer's temporary is kept: tests/test_cache_integrity.py)
+    target = root / dataset.plan()[1].file
+    writer = f"from evsteer.common import temporary_path; temporary_path({str(target)!r}).write_bytes(b'partial')"
+    subprocess.run([sys.executable, "-c", writer], check=True)
+    (leftover,) = root.glob(".*tmp*")
     assert not dataset.is_complete()
     monkeypatch.setattr(synth_recording, "write_recording", real_write)
     entries = dataset.entries()

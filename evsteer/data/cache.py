@@ -4,11 +4,16 @@ Each recording is prepared once per cache-relevant setting into ``<cache_dir>/<s
 the labels and whatever the representation stores for *every* window. The protocol (split, filters,
 normalisation, input scaling) is applied on top of the caches each time, as index selection, so context windows
 removed by the training filters stay readable.
+
+Each file is sealed last with a SHA-256 of its layout and index arrays (``INTEGRITY_ATTR``): a file that does not
+open, lacks the seal or fails it is named in a warning, moved aside (never deleted) and prepared again.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
+import logging
 import os
 import time
 from collections import defaultdict
@@ -19,11 +24,17 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from evsteer.common import atomic_path, parallel_map
+from evsteer.common import atomic_path, parallel_map, remove_stale_temporaries
 from evsteer.data.ddd17 import Recording, RecordingError
 from evsteer.data.labels import window_labels
 from evsteer.data.representations import Representation
 from evsteer.data.settings import PreparationError, RecordingSpec
+
+INTEGRITY_ATTR = "index_sha256"  # written last: marks the file complete and checks its index arrays
+BLANK_INPUT = {"events": "no polarity events in any window", "frames": "every APS frame is black"}
+DAMAGE = (OSError, KeyError, ValueError, RuntimeError)  # what h5py raises on a damaged file, by the damage
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -66,8 +77,15 @@ def prepare_recording(
     """Write the cache file of one recording (read rotated by 180 degrees if ``rotate180``), streamed span by span;
     returns the time spent per stage.
 
-    The file is written under a temporary name and renamed when complete, so an interrupted run leaves no file
-    that a later run would take as valid.
+    The file is written under a temporary name, sealed (``INTEGRITY_ATTR``) and renamed when complete, so an
+    interrupted run leaves no file that a later run would take as valid. A recording whose inputs are all zero is
+    refused (``RecordingError``), as it would train to a run that looks finished on nothing.
+
+    Windows whose label comes from a NaN or infinite steering or speed sample are left out of the samples
+    (``label_valid`` False), with a warning that counts them, as windows outside the signals are: a non-finite
+    sample is a missing measurement, and refusing the whole recording for it would throw away every good window
+    around it, while keeping it would make the loss and the metrics NaN. The count is kept in the file's
+    ``nonfinite_label_windows`` attribute.
     """
     path, out_path = Path(path), Path(out_path)
     timing: dict[str, float] = defaultdict(float)
@@ -83,28 +101,108 @@ def prepare_recording(
                 f"{spec.window_us / 1e3:g} ms window"
             )
         t_end = grid.t_end
-        angle, kmh, valid = window_labels(t_end, steering, speed, spec.label_offset_us)
+        angle, kmh, inside = window_labels(t_end, steering, speed, spec.label_offset_us)
+        nonfinite = inside & ~(np.isfinite(angle) & np.isfinite(kmh))
+        valid = inside & ~nonfinite
+        if nonfinite.any():
+            signals = {spec.steering_signal: steering[1], spec.speed_signal: speed[1]}
+            log.warning(_nonfinite_note(path, signals, int(nonfinite.sum()), grid.n))
         if not valid.any():
             raise RecordingError(
-                f"{path}: no window has a steering sample {spec.label_offset_us / 1e3:g} ms after "
-                f"its end and a speed sample at its end (signals span "
+                f"{path}: no window has a finite steering sample {spec.label_offset_us / 1e3:g} ms after "
+                f"its end and a finite speed sample at its end (signals span "
                 f"{(steering[0][-1] - steering[0][0]) / 1e6:.1f} s and "
-                f"{(speed[0][-1] - speed[0][0]) / 1e6:.1f} s)"
+                f"{(speed[0][-1] - speed[0][0]) / 1e6:.1f} s; {int(nonfinite.sum())} window(s) NaN or infinite)"
             )
         with atomic_path(out_path) as tmp, h5py.File(tmp, "w") as f:
             f.attrs["recording"] = str(path)
             f.attrs["spec"] = json.dumps(asdict(spec))
             f.attrs["rotate180"] = rotate180
             f.attrs["t_origin_us"] = t_origin
+            f.attrs["nonfinite_label_windows"] = int(nonfinite.sum())
             f["t_start_us"] = grid.t_start
             f["t_end_us"] = t_end
             f["steering_deg"] = angle.astype(np.float32)
             f["speed_kmh"] = kmh.astype(np.float32)
             f["label_valid"] = valid
             representation.write_cache(rec, f, grid, spec, timing)
+            if not _any_nonzero(f[representation.stored]):
+                blank = BLANK_INPUT.get(spec.source, f"its {spec.source} are all zero")
+                raise RecordingError(
+                    f"{path}: the {representation.name} input of all {grid.n} windows is zero ({blank}), so "
+                    f"there is nothing to learn from: check the recording, or leave it out of the manifest"
+                )
+            f.attrs[INTEGRITY_ATTR] = index_digest(f)
     timing["total"] = time.perf_counter() - start_time
     timing["recording_s"] = grid.n * spec.window_us / 1e6
     return dict(timing)
+
+
+def _nonfinite_note(path: Path, signals: dict[str, np.ndarray], dropped: int, n_windows: int) -> str:
+    """The warning for the windows left out because their label comes from NaN or infinite signal samples."""
+    counts = {name: int(np.count_nonzero(~np.isfinite(values))) for name, values in signals.items()}
+    samples = ", ".join(f"{n} in '{name}'" for name, n in counts.items() if n)
+    return (
+        f"{path}: {dropped} of {n_windows} windows left out: their label comes from NaN or infinite samples ({samples})"
+    )
+
+
+def _any_nonzero(ds: h5py.Dataset) -> bool:
+    """Whether any stored input is non-zero, read a chunk at a time up to the first non-zero one (for a recording
+    with inputs, the first chunk)."""
+    rows = ds.chunks[0] if ds.chunks else max(ds.shape[0], 1)
+    return any(np.any(ds[start : start + rows]) for start in range(0, ds.shape[0], rows))
+
+
+def index_digest(f: h5py.File) -> str:
+    """SHA-256 of the layout of a cache file (every dataset's name, dtype and shape) and of the bytes of its index
+    arrays (the 1-D and 2-D datasets: window times, labels, frame indices), but not of the image-sized inputs:
+    milliseconds to check at every start, and it sees an emptied, cut or edited file and changed labels."""
+    datasets: list[tuple[str, h5py.Dataset]] = []
+    f.visititems(lambda name, obj: datasets.append((name, obj)) if isinstance(obj, h5py.Dataset) else None)
+    digest = hashlib.sha256()
+    for name, ds in sorted(datasets, key=lambda item: item[0]):
+        digest.update(f"{name}:{ds.dtype.str}:{ds.shape};".encode())
+        if ds.ndim <= 2:
+            digest.update(np.ascontiguousarray(ds[()]).tobytes())
+    return digest.hexdigest()
+
+
+def cache_damage(path: Path) -> str | None:
+    """Why the cache file at ``path`` cannot be trusted (it does not open, has no seal, or fails it), or None."""
+    try:
+        with h5py.File(path, "r") as f:
+            seal = f.attrs.get(INTEGRITY_ATTR)
+            if seal is None:
+                return "it has no completion seal (its writer did not finish)"
+            if index_digest(f) != seal:
+                return "its index arrays or layout fail their checksum"
+    except DAMAGE as exc:
+        return f"it cannot be read ({type(exc).__name__}: {' '.join(str(exc).split())})"
+    return None
+
+
+def set_aside(path: Path) -> Path:
+    """Rename ``path`` to ``<name>.corrupt-<time>-<pid>`` beside it, where no reader takes it for a cache (nothing
+    is deleted: what is wrong with it can still be looked at)."""
+    aside = path.with_name(f"{path.name}.corrupt-{time.strftime('%Y%m%dT%H%M%S')}-{os.getpid()}")
+    path.rename(aside)
+    return aside
+
+
+def _usable(cache: Path) -> bool:
+    """Whether ``cache`` is there and sound; a damaged one is named in a warning and set aside."""
+    if not cache.is_file():
+        return False
+    problem = cache_damage(cache)
+    if problem is None:
+        return True
+    try:
+        aside = set_aside(cache)
+    except FileNotFoundError:  # another process set it aside first
+        return False
+    log.warning("%s: %s; moved aside to %s, preparing it again", cache, problem, aside.name)
+    return False
 
 
 def _prepare_job(args: tuple) -> dict[str, float]:
@@ -122,6 +220,7 @@ def ensure_caches(
     """Cache file of each recording, preparing the missing ones (``n_jobs`` processes, -1 all cores);
     ``rotate180[i]`` reads recording i rotated by 180 degrees (none by default).
 
+    Temporary files of killed preparations are removed first, and damaged caches set aside and prepared again.
     Returns the cache paths and the summed stage timings of what was prepared in this call.
     """
     missing = [str(p) for p in files if not p.is_file()]
@@ -129,7 +228,8 @@ def ensure_caches(
         raise PreparationError(f"recording(s) listed in the manifest do not exist: {', '.join(missing)}")
     rotations = [False] * len(files) if rotate180 is None else [bool(r) for r in rotate180]
     caches = [Path(cache_dir) / f"{p.stem}-{spec.key(p, r)}.h5" for p, r in zip(files, rotations)]
-    todo = [(p, spec, representation, c, r) for p, c, r in zip(files, caches, rotations) if not c.is_file()]
+    remove_stale_temporaries(cache_dir)
+    todo = [(p, spec, representation, c, r) for p, c, r in zip(files, caches, rotations) if not _usable(c)]
     totals: dict[str, float] = defaultdict(float)
     if todo:
         desc = f"prepare {spec.source} @ {spec.window_us / 1e3:g} ms"

@@ -34,7 +34,8 @@ def component(node: DictConfig) -> Any:
 def prepare(dataset: DictConfig, subset: str, modality: DictConfig, preparation: DictConfig) -> PreparedData:
     """Prepared samples of ``subset`` of the ``dataset`` node for the ``modality`` node (a representation, by
     ``_target_``) under the ``preparation`` node, preparing (in parallel) only the recordings whose cache is
-    missing. A synthetic dataset is generated on first use by its own component."""
+    missing or damaged. A synthetic dataset is generated on first use by its own component. Splits with NaN or
+    constant labels are refused here (``PreparedData.check_labels``), before anything trains on them."""
     representation: Representation = component(modality)
     prep: Mapping = OmegaConf.to_container(preparation, resolve=True)
     spec = recording_spec(prep, representation.cache_kind, representation.window_us)
@@ -62,4 +63,5 @@ def prepare(dataset: DictConfig, subset: str, modality: DictConfig, preparation:
             "config": {"modality": OmegaConf.to_container(modality, resolve=True), "preparation": prep},
         }
     )
+    data.check_labels()
     return data

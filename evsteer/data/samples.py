@@ -12,6 +12,7 @@ import hdf5plugin  # noqa: F401  registers the Blosc filter that the caches are 
 import numpy as np
 
 from evsteer.data.representations import Representation
+from evsteer.data.settings import PreparationError
 from evsteer.data.split import LabelNormalizer
 
 CHUNK_CACHE_BYTES = 128 << 20  # decoded chunks kept per process by the sample reader
@@ -121,6 +122,25 @@ class SampleSet:
     def __repr__(self) -> str:
         return f"SampleSet({self.name!r}, {len(self)} samples, {len(np.unique(self.recording))} recording(s))"
 
+    def check_labels(self, sources: list[str]) -> None:
+        """Refuse (``PreparationError``) labels that would train or score to a silently wrong result: NaN or
+        infinite ones (naming ``sources[r]``, what recording r was prepared into), or one constant label, which
+        leaves nothing to learn and an undefined EVA. An empty split passes: whoever needs it refuses it."""
+        bad = ~np.isfinite(self.labels_deg)
+        if bad.any():
+            files = ", ".join(sources[r] for r in np.unique(self.recording[bad]))
+            raise PreparationError(
+                f"{files}: {int(bad.sum())} of the {len(self)} {self.name} labels are NaN or infinite: delete the "
+                f"file(s) to prepare them again from their recordings"
+            )
+        if len(self) and np.ptp(self.labels_deg) == 0:
+            files = ", ".join(sources[r] for r in np.unique(self.recording))
+            raise PreparationError(
+                f"{files}: all {len(self)} {self.name} labels are {float(self.labels_deg[0]):g} deg, a constant "
+                f"that no model can learn from or be scored on: add recordings with steering, or choose other "
+                f"preparation.split or preparation.filters settings"
+            )
+
     def _indices(self, indices: int | slice | np.ndarray | list[int]) -> np.ndarray:
         return np.atleast_1d(np.arange(len(self))[indices])
 
@@ -155,6 +175,15 @@ class PreparedData:
         if name not in self.splits:
             raise KeyError(f"no split '{name}' (splits: {', '.join(self.splits)})")
         return self.splits[name]
+
+    def check_labels(self) -> None:
+        """Refuse the prepared data if any split has NaN, infinite or constant labels (``SampleSet.check_labels``),
+        naming the recordings' cache files and, where known, the recordings."""
+        caches = self.info["cache_files"]
+        recordings = self.info.get("recordings", [None] * len(caches))
+        sources = [c if r is None else f"{c} (from {r})" for c, r in zip(caches, recordings)]
+        for samples in self.splits.values():
+            samples.check_labels(sources)
 
     def denormalize(self, labels_norm: np.ndarray) -> np.ndarray:
         """Normalised labels or predictions back to degrees."""

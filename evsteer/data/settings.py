@@ -14,7 +14,7 @@ from evsteer.common import SENSOR_HEIGHT, SENSOR_WIDTH, stable_hash
 from evsteer.data.frames import crop
 from evsteer.data.split import SampleFilter
 
-CACHE_VERSION = 1
+CACHE_VERSION = 2  # 2: caches are sealed (cache.INTEGRITY_ATTR); unsealed ones of version 1 keep their own keys
 COMPRESSIONS = ("blosc_lz4", "lzf", "gzip", "none")
 
 

@@ -12,6 +12,9 @@ import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
 
 from evsteer.data.augment import mirror_drive
+from evsteer.data.settings import PreparationError
+
+SPLITS = ("train", "val", "test")
 
 
 class SampleBatches(Dataset):
@@ -93,7 +96,8 @@ class EpochBatches(Sampler[list[int]]):
 
 
 class SteeringDataModule(pl.LightningDataModule):
-    """Train / val / test loaders over a ``PreparedData``; ``sequence_length`` set for recurrent models."""
+    """Train / val / test loaders over a ``PreparedData``; ``sequence_length`` set for recurrent models. A split
+    without samples is refused when the module is made, so before a run is started, not in the middle of it."""
 
     def __init__(
         self,
@@ -108,13 +112,16 @@ class SteeringDataModule(pl.LightningDataModule):
         self.data, self.batch_size = data, batch_size
         self.eval_batch_size = eval_batch_size or batch_size
         self.num_workers, self.sequence_length, self.seed = num_workers, sequence_length, seed
+        for split in SPLITS:
+            if len(data.split(split)) == 0:
+                raise PreparationError(
+                    f"the {split} split has no samples: see the preparation config (split, filters) and the dataset"
+                )
 
     def _loader(
         self, split: str, batch_size: int, shuffle: bool, per_epoch: bool = True, augment: bool = True
     ) -> DataLoader:
         samples = self.data.split(split)
-        if len(samples) == 0:
-            raise ValueError(f"the {split} split has no samples (see the preparation config and the dataset)")
         return DataLoader(
             SampleBatches(samples, self.sequence_length, normalize=self.data.normalizer.normalize),
             batch_size=None,

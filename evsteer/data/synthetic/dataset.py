@@ -20,7 +20,7 @@ from typing import ClassVar
 
 from omegaconf import DictConfig, OmegaConf
 
-from evsteer.common import leftover_temporaries, parallel_map, resolve_n_jobs, stable_hash
+from evsteer.common import parallel_map, remove_stale_temporaries, resolve_n_jobs, stable_hash
 from evsteer.data.manifest import (
     SUBSETS,
     ManifestDataset,
@@ -145,8 +145,7 @@ class SyntheticDataset(ManifestDataset):
         if not todo:
             return self.manifest
         self.root.mkdir(parents=True, exist_ok=True)
-        for leftover in leftover_temporaries(self.root):
-            leftover.unlink(missing_ok=True)
+        remove_stale_temporaries(self.root)
         listed = {e.file.name for e in valid} | {j.file for j in self.plan()}
         for stale in self.root.glob("rec*.hdf5"):  # neither valid nor planned: made with another config
             if stale.name not in listed:
