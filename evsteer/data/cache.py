@@ -104,9 +104,6 @@ def prepare_recording(
         angle, kmh, inside = window_labels(t_end, steering, speed, spec.label_offset_us)
         nonfinite = inside & ~(np.isfinite(angle) & np.isfinite(kmh))
         valid = inside & ~nonfinite
-        if nonfinite.any():
-            signals = {spec.steering_signal: steering[1], spec.speed_signal: speed[1]}
-            log.warning(_nonfinite_note(path, signals, int(nonfinite.sum()), grid.n))
         if not valid.any():
             raise RecordingError(
                 f"{path}: no window has a finite steering sample {spec.label_offset_us / 1e3:g} ms after "
@@ -114,6 +111,9 @@ def prepare_recording(
                 f"{(steering[0][-1] - steering[0][0]) / 1e6:.1f} s and "
                 f"{(speed[0][-1] - speed[0][0]) / 1e6:.1f} s; {int(nonfinite.sum())} window(s) NaN or infinite)"
             )
+        if nonfinite.any():
+            signals = {spec.steering_signal: steering[1], spec.speed_signal: speed[1]}
+            log.warning(_nonfinite_note(path, signals, int(nonfinite.sum()), grid.n))
         with atomic_path(out_path) as tmp, h5py.File(tmp, "w") as f:
             f.attrs["recording"] = str(path)
             f.attrs["spec"] = json.dumps(asdict(spec))
