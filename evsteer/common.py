@@ -24,7 +24,8 @@ SENSOR_HEIGHT = 260  # DAVIS346: pixel rows ...
 SENSOR_WIDTH = 346  # ... and columns, for APS frames and DVS events alike
 LOG_BAR_INTERVAL_S = 30.0  # tqdm's mininterval where stderr is no terminal (a log file): a bar line at most this often
 START_TIME_SLACK_S = 2.0  # process start times are only as exact as the boot time the kernel gives (whole seconds)
-WRITER_PID = re.compile(r"\.(\d+)-[0-9a-f]+\.tmp")  # the writer's pid in a ``temporary_path`` name
+# the writer's pid in a ``temporary_path`` name, or in the ``<name>.tmp<pid>`` of the cache writer before it
+WRITER_PID = re.compile(r"\.(\d+)-[0-9a-f]+\.tmp|\.tmp(\d+)$")
 
 log = logging.getLogger(__name__)
 
@@ -115,7 +116,7 @@ def writer_gone(temporary: Path) -> bool:
     if match is None:
         return False
     try:
-        writer = psutil.Process(int(match.group(1)))
+        writer = psutil.Process(int(match.group(1) or match.group(2)))
         if writer.status() == psutil.STATUS_ZOMBIE:
             return True
         started = writer.create_time()
@@ -129,9 +130,11 @@ def writer_gone(temporary: Path) -> bool:
 
 def remove_stale_temporaries(folder: str | os.PathLike, pattern: str = "*") -> list[Path]:
     """Remove the temporaries in ``folder`` (those of ``pattern``) whose writer is gone, as a writer does before it
-    starts there, and return them; a live writer's temporary is kept. The pids are this host's: a folder that
-    processes on other hosts write into needs those hosts' writers finished first."""
-    removed = [tmp for tmp in leftover_temporaries(folder, pattern) if writer_gone(tmp)]
+    starts there, and return them (those named ``<name>.tmp<pid>`` by earlier versions too); a live writer's
+    temporary is kept. The pids are this host's: a folder that processes on other hosts write into needs those
+    hosts' writers finished first."""
+    legacy = Path(folder).glob(f"{pattern}.tmp[0-9]*")
+    removed = [tmp for tmp in [*leftover_temporaries(folder, pattern), *legacy] if writer_gone(tmp)]
     for tmp in removed:
         tmp.unlink(missing_ok=True)
     if removed:

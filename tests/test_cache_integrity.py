@@ -117,8 +117,10 @@ def test_temporaries_of_killed_writers_are_removed_live_ones_kept(prepared):
         os.kill(killed.pid, signal.SIGKILL)
         killed.wait(10)
         assert killed_tmp.is_file() and live_tmp.is_file()  # a killed process cannot remove its own
+        legacy = cache_dir / f"{cache.name}.tmp{killed.pid}"  # as the cache writer of earlier versions named them
+        legacy.write_bytes(b"partial")
         prepare_config(compose_cfg(manifest, cache_dir))  # the next writer to start in the folder
-        assert not killed_tmp.exists() and live_tmp.is_file()
+        assert not killed_tmp.exists() and not legacy.exists() and live_tmp.is_file()
         # the live writer's pid on a file written before that process started: the pid was reused, the file is stale
         reused = cache_dir / live_tmp.name.replace("rec9-live", "rec8-old")
         reused.write_bytes(b"partial")
