@@ -17,7 +17,9 @@ from evsteer.data.cache import INTEGRITY_ATTR, index_digest
 from evsteer.data.ddd17 import RecordingError
 from evsteer.data.manifest import ManifestEntry, write_manifest
 from evsteer.data.prepare import PreparationError
+from evsteer.tables.spec import compose_job as compose_train
 from evsteer.training.datamodule import SteeringDataModule
+from evsteer.training.train import train
 
 STEERING = "steering_wheel_angle"
 
@@ -96,3 +98,14 @@ def test_empty_split_is_refused_before_training(tmp_path):
     assert len(data.split("val")) == 0
     with pytest.raises(PreparationError, match="the val split has no samples"):
         SteeringDataModule(data)
+
+
+def test_training_on_a_recording_without_events_stops_before_a_run(tmp_path):
+    """Through the manifest to evsteer-train's ``train``: the refusal comes before MLflow records any run."""
+    manifest, (_, silent) = drives(tmp_path / "drives", 5_000, 0)
+    root = tmp_path / "work"
+    dataset = ["dataset=manifest", f"dataset.manifest={manifest}", "subset=day"]
+    cfg = compose_train(["preset=smoke", *dataset, f"paths.root_dir={root}", f"paths.output_dir={root}/run"])
+    with pytest.raises(RecordingError, match=re.escape(str(silent))):
+        train(cfg)
+    assert not (root / "mlflow.db").exists() and not (root / "mlruns").exists()
