@@ -6,6 +6,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import math
 import multiprocessing
 import os
 import re
@@ -108,6 +109,19 @@ def leftover_temporaries(folder: str | os.PathLike, pattern: str = "*") -> Itera
     return Path(folder).glob(f".{pattern}.tmp*")
 
 
+def process_start_time(pid: int) -> float | None:
+    """When process ``pid`` started (seconds since the epoch, as exact as ``START_TIME_SLACK_S``), ``None`` when no
+    live process has that pid (a zombie is not live), and ``inf`` when it cannot be looked at: a caller that must not
+    harm a live process takes that as "alive and unknown"."""
+    try:
+        process = psutil.Process(pid)
+        return None if process.status() == psutil.STATUS_ZOMBIE else process.create_time()
+    except psutil.NoSuchProcess:
+        return None
+    except psutil.AccessDenied:
+        return math.inf
+
+
 def writer_gone(temporary: Path) -> bool:
     """Whether the process named in ``temporary``'s name can no longer be writing it: no process has its pid, it
     is a zombie, or the pid now belongs to a process started after the file was last written (the pid was reused).
@@ -115,17 +129,14 @@ def writer_gone(temporary: Path) -> bool:
     match = WRITER_PID.search(temporary.name)
     if match is None:
         return False
-    try:
-        writer = psutil.Process(int(match.group(1) or match.group(2)))
-        if writer.status() == psutil.STATUS_ZOMBIE:
-            return True
-        started = writer.create_time()
-        written = temporary.stat().st_mtime
-    except psutil.NoSuchProcess:
+    started = process_start_time(int(match.group(1) or match.group(2)))
+    if started is None:
         return True
-    except (psutil.AccessDenied, FileNotFoundError):
+    try:
+        written = temporary.stat().st_mtime
+    except FileNotFoundError:
         return False
-    return started > written + START_TIME_SLACK_S
+    return math.isfinite(started) and started > written + START_TIME_SLACK_S
 
 
 def remove_stale_temporaries(folder: str | os.PathLike, pattern: str = "*") -> list[Path]:

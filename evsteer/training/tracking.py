@@ -28,7 +28,7 @@ from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
 from omegaconf import DictConfig, OmegaConf
 
-from evsteer.common import stable_hash
+from evsteer.common import START_TIME_SLACK_S, process_start_time, stable_hash
 
 log = logging.getLogger(__name__)
 
@@ -191,15 +191,10 @@ def process_tags() -> dict[str, str]:
 
 
 def process_alive(pid: int, started: float) -> bool:
-    """Whether process ``pid`` runs and is the one that started at ``started`` (not a later one given its pid);
-    the start times of one process, read by two processes, may differ by the rounding of the boot time."""
-    try:
-        process = psutil.Process(pid)
-        return process.status() != psutil.STATUS_ZOMBIE and abs(process.create_time() - started) < 1.0
-    except psutil.NoSuchProcess:
-        return False
-    except psutil.AccessDenied:  # cannot tell: leave its run alone
-        return True
+    """Whether process ``pid`` runs and is the one that started at ``started`` (not a later one given its pid); one
+    that cannot be looked at counts as alive, so that its run is left alone."""
+    now_started = process_start_time(pid)
+    return now_started is not None and (math.isinf(now_started) or abs(now_started - started) < START_TIME_SLACK_S)
 
 
 def mark_dead_runs_killed(client: MlflowClient, experiment_id: str) -> list[str]:
