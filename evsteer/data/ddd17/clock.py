@@ -18,6 +18,9 @@ RESET_JUMP_US = 50_000  # the device clock falling back by more than this betwee
 GAP_DRIFT = 1e-3  # host and device may advance apart by this share of a gap (plus RESET_JUMP_US) without a reset
 DENSE_ROWS = 256  # a suspect gap of at most this many rows is read whole, a longer one probed in its middle ...
 PROBE_ROWS = 16  # ... by reading this many rows
+ARRIVAL_DELAY_MAX_US = 2_000_000  # a packet's events lie at most this long before it arrived (span, queue stalls) ...
+ARRIVAL_EARLY_US = 50_000  # ... and at most this long after it, beyond three times the fit's largest residual
+NEIGHBOURS = 2  # a clock sample at odds with this many samples before it and as many after it is damage
 
 # (start, stop) -> rows, last device µs and host arrival µs of the packets sampled there, rows of TIMESTAMP_RESET events
 SampleReader = Callable[[int, int], tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]
@@ -71,6 +74,24 @@ class ClockFit:
         shift += self.offset_us
         np.rint(shift, out=shift)
         return d + shift.astype(np.int64)
+
+    def to_device(self, host_us: np.ndarray) -> np.ndarray:
+        """Device µs (float64) that ``to_host`` maps onto host µs, the inverse of the fit."""
+        host = np.asarray(host_us, np.float64)
+        return (host - self.offset_us + self.slope * self.device_ref_us) / (1.0 + self.slope)
+
+    def expected_device(self, arrival_us: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(lo, hi) int64 device µs that the events of packets arriving at host ``arrival_us`` can have.
+
+        Events happen before their packet arrives: at most ARRIVAL_DELAY_MAX_US before (the packet's own span, the
+        transfer, a stalled queue) and, as the fit sees it, at most ARRIVAL_EARLY_US plus three times its largest
+        residual after. Damage to a timestamp's high bits moves it minutes to hours away, far outside.
+        """
+        slack = ARRIVAL_EARLY_US + 3 * self.residual_max_us
+        arrival = np.asarray(arrival_us, np.float64)
+        lo = np.floor(self.to_device(arrival - ARRIVAL_DELAY_MAX_US - slack)).astype(np.int64)
+        hi = np.ceil(self.to_device(arrival + slack)).astype(np.int64)
+        return lo, hi
 
     @property
     def drift_ppm(self) -> float:
@@ -164,6 +185,27 @@ class ClockSamples:
     run: np.ndarray
 
 
+def _believable(device: np.ndarray, host: np.ndarray) -> np.ndarray:
+    """Which clock samples (in row order) agree, host minus device within RESET_JUMP_US plus GAP_DRIFT of their
+    distance, with at least one of the NEIGHBOURS samples before them or one of those after them.
+
+    A reset moves every later sample; a damaged timestamp (or a lone late packet) moves one: it disagrees with its
+    neighbours on both sides (the first and last samples: on their one side) and is dropped, where it would
+    otherwise look like a reset to the next packet. With NEIGHBOURS samples or fewer, nothing can be told apart.
+    """
+    delta = host - device
+    n = len(delta)
+    if n <= NEIGHBOURS:
+        return np.ones(n, bool)
+    believed = np.zeros(n, bool)
+    for k in range(1, NEIGHBOURS + 1):
+        gap = np.abs(host[k:] - host[:-k]).astype(np.float64)
+        agree = np.abs(delta[k:] - delta[:-k]) <= RESET_JUMP_US + GAP_DRIFT * gap
+        believed[k:] |= agree
+        believed[:-k] |= agree
+    return believed
+
+
 def find_resets(read: SampleReader, windows: Sequence[tuple[int, int]]) -> tuple[list[int], ClockSamples]:
     """The first row of every segment after a device-clock reset, and the packets read to find them.
 
@@ -172,12 +214,15 @@ def find_resets(read: SampleReader, windows: Sequence[tuple[int, int]]) -> tuple
     advancing apart by more than RESET_JUMP_US (plus GAP_DRIFT of the gap) means a reset may lie there: the gap is
     probed in its middle until it is read whole or looks clean. A reset starts on the row after its TIMESTAMP_RESET
     special event where one lies between the packets on both sides, else on the first packet of the new clock.
-    Single-clock recordings (most) cost no reads beyond ``windows``.
+    Samples at odds with their neighbours on both sides (``_believable``) take no part. Single-clock recordings
+    (most) cost no reads beyond ``windows``.
     """
     reads = {a: (b, *read(a, b)) for a, b in windows}
     while True:
         starts = sorted(reads)
         rows, device, host = (np.concatenate([reads[a][k] for a in starts]) for k in (1, 2, 3))
+        believed = _believable(device, host)
+        rows, device, host = rows[believed], device[believed], host[believed]
         gaps = [(reads[a][0], b) for a, b in zip(starts, starts[1:]) if reads[a][0] < b]
         suspects = []
         for g0, g1 in gaps:
@@ -192,7 +237,7 @@ def find_resets(read: SampleReader, windows: Sequence[tuple[int, int]]) -> tuple
         for g0, g1 in suspects:
             a, b = (g0, g1) if g1 - g0 <= DENSE_ROWS else ((g0 + g1) // 2, (g0 + g1) // 2 + PROBE_ROWS)
             reads[a] = (b, *read(a, b))
-    run = np.repeat(np.arange(len(starts)), [len(reads[a][1]) for a in starts])
+    run = np.repeat(np.arange(len(starts)), [len(reads[a][1]) for a in starts])[believed]
     contiguous = [i > 0 and reads[starts[i - 1]][0] == a for i, a in enumerate(starts)]
     stretch = np.cumsum(np.logical_not(contiguous))[run]
     resets = np.concatenate([reads[a][4] for a in starts])
