@@ -18,8 +18,9 @@ import h5py
 import numpy as np
 
 from evsteer.data.ddd17 import caer
+from evsteer.data.ddd17.clock import ClockFit
 from evsteer.data.ddd17.heap import HeapCells
-from evsteer.data.ddd17.polarity import EventSink, decode_device, packet_words
+from evsteer.data.ddd17.polarity import EventSink, TimeBounds, decode_device, packet_words
 
 GROUP_BYTES = 1 << 20  # payload bytes per group (about 128k events); unsorted_packets counts groups and
 # damage_examples come in group order, so this size is part of the diagnostics (16 MB groups: 60 M events in 0.69 s
@@ -94,6 +95,24 @@ def _special_kinds(payload: np.ndarray, number: int) -> np.ndarray:
     return (data[(data & 1) == 1] >> 1) & 0x7F
 
 
+def _sound(headers: np.ndarray, payload_len: np.ndarray) -> np.ndarray:
+    """Which parsed headers describe the payload stored with them: a known type, its event size, ``ecapacity`` events
+    of payload and 0 <= ``enumber`` <= ``ecapacity``; the sizes that allocations are made from are checked here."""
+    etype, esize = headers["etype"].astype(np.int64), headers["esize"].astype(np.int64)
+    capacity, number = headers["ecapacity"].astype(np.int64), headers["enumber"].astype(np.int64)
+    known = (etype >= 0) & (etype < len(_EXPECTED_SIZE))
+    expected_size = np.where(known, _EXPECTED_SIZE[np.clip(etype, 0, len(_EXPECTED_SIZE) - 1)], -1)
+    return known & (esize == expected_size) & (payload_len == capacity * esize) & (number >= 0) & (number <= capacity)
+
+
+def _outside_problem(kind: str, device: np.ndarray, lo: int, hi: int, arrival_us: int) -> str:
+    """Why a packet's timestamps are not believed: where they lie against where its arrival puts them."""
+    return (
+        f"{kind} timestamps {int(device.min())}..{int(device.max())} us (device) outside {lo}..{hi} us, where its "
+        f"arrival at host {arrival_us} us and the clock fit put them"
+    )
+
+
 def _packet_problem(header: np.void, payload_len: int) -> str:
     """Why a packet with a 28-byte header cannot be decoded."""
     etype, esize = int(header["etype"]), int(header["esize"])
@@ -105,6 +124,13 @@ def _packet_problem(header: np.void, payload_len: int) -> str:
     if payload_len != capacity * esize:
         return f"payload is {payload_len} bytes, header says ecapacity {capacity} x esize {esize}"
     return f"enumber {number} outside 0..ecapacity {capacity}"
+
+
+def _bounds(fit: ClockFit | None, arrival_us: np.ndarray) -> TimeBounds:
+    """The device times that packets arriving at ``arrival_us`` may hold on the clock ``fit`` (any, without one)."""
+    if fit is None:
+        return TimeBounds.unbounded(len(arrival_us))
+    return TimeBounds(*fit.expected_device(arrival_us), np.zeros(len(arrival_us), bool))
 
 
 class PacketDecoder:
@@ -184,13 +210,8 @@ class PacketDecoder:
             )
         if payload_len is None:
             return ok
-        etype, esize = headers["etype"].astype(np.int64), headers["esize"].astype(np.int64)
-        capacity, number = headers["ecapacity"].astype(np.int64), headers["enumber"].astype(np.int64)
-        known = (etype >= 0) & (etype < len(_EXPECTED_SIZE))
-        expected_size = np.where(known, _EXPECTED_SIZE[np.clip(etype, 0, len(_EXPECTED_SIZE) - 1)], -1)
-        sound = (
-            known & (esize == expected_size) & (payload_len == capacity * esize) & (number >= 0) & (number <= capacity)
-        )
+        etype = headers["etype"].astype(np.int64)
+        sound = _sound(headers, payload_len)
         for i in np.flatnonzero(ok & ~sound):
             self._damaged(start + i, _packet_problem(headers[i], int(payload_len[i])), new[i])
         ok &= sound
@@ -201,11 +222,21 @@ class PacketDecoder:
             self._diag.packets[int(kind)] += int(counts[kind])
         return ok
 
+    def _payload_lengths(self, first: int, last: int) -> np.ndarray:
+        """Stored payload bytes of rows [first, last): from the cells' references where ``heap`` reads them (no
+        payload read), else from the payloads read through h5py."""
+        lengths = None if self._heap is None else self._heap.lengths(first, last, 2)
+        return self._cells(first, last, 2)[2] if lengths is None else lengths
+
     def group_ranges(self, first: int, last: int) -> tuple[list[tuple[int, int, Headers]], int]:
-        """Row ranges of about GROUP_BYTES of payload within [first, last), their headers, and an event bound."""
+        """Row ranges of about GROUP_BYTES of payload within [first, last), their headers, and an event bound.
+
+        The bound, which ``Recording.events()`` allocates, counts only packets whose header matches the payload
+        stored with it: a damaged ``enumber`` or ``ecapacity`` (up to 2^31 - 1) allocates nothing."""
         header = self._headers(first, last)
-        headers, ok = header.parsed, self._check(first, header, None)
-        weight = np.where(ok, np.clip(headers["ecapacity"].astype(np.int64) * headers["esize"], 0, None), 0) + 64
+        headers = header.parsed
+        ok = self._check(first, header, None) & _sound(headers, self._payload_lengths(first, last))
+        weight = np.where(ok, headers["ecapacity"].astype(np.int64) * headers["esize"], 0) + 64
         polarity = ok & (headers["etype"] == caer.POLARITY)
         n_events = int(np.clip(headers["enumber"][polarity].astype(np.int64), 0, None).sum())
         cuts = np.searchsorted(np.cumsum(weight), np.arange(GROUP_BYTES, weight.sum() + GROUP_BYTES, GROUP_BYTES))
@@ -216,37 +247,68 @@ class PacketDecoder:
         return ranges, n_events
 
     def decode_rows(
-        self, start: int, stop: int, header: Headers, events: bool = True, sink: EventSink | None = None
+        self,
+        start: int,
+        stop: int,
+        header: Headers,
+        fit: ClockFit | None,
+        events: bool = True,
+        sink: EventSink | None = None,
     ) -> DecodedGroup:
         """Decode rows [start, stop) (polarity events only if ``events``); diagnostics count each row, and each
         row's events, once however often they are decoded. With a ``sink`` the events go there, on the host clock,
-        and the group's own event arrays are empty."""
+        and the group's own event arrays are empty.
+
+        A polarity or frame packet with a timestamp outside what its arrival and the rows' clock ``fit`` allow
+        (``ClockFit.expected_device``; no check without a fit) is damaged: counted, and skipped whole. Whole, not
+        event by event, because a time can only be judged against a range seconds wide: the packet's other damaged
+        events (a low bit flipped, or the data word hit instead) would pass unseen, and damage (a bad block, a bad
+        transfer) seldom hits one word of a payload alone; the packet is also what the diagnostics count, and its
+        ~10 ms of events are little to lose. The verdict depends on the row alone, never on its neighbours'
+        (possibly damaged) payloads or on where a read starts, so that windowed and full reads keep and count the
+        same packets."""
         buf, offsets, payload_len = self._cells(start, stop, 2)
         headers, ok = header.parsed, self._check(start, header, payload_len)
         new = ~self._seen[start:stop]
+        arrival = self._row_host[start:stop]
         etype, number = headers["etype"], headers["enumber"].astype(np.int64)
 
         def payload(i: int) -> np.ndarray:
             return buf[offsets[i] : offsets[i] + payload_len[i]]
 
+        def device(i: int, words: np.ndarray) -> np.ndarray:
+            return words.astype(np.int64) & caer.TS_MASK | int(headers["eoverflow"][i]) << caer.TS_BITS
+
         polarity = np.flatnonzero(ok & (etype == caer.POLARITY) & (number > 0) & events)
         new_events = ~self._events_seen[start:stop]
-        device_t, x, y, p = self._decode_polarity(buf, offsets[polarity], headers[polarity], new_events[polarity], sink)
+        bounds = _bounds(fit, arrival[polarity])
+        device_t, x, y, p = self._decode_polarity(
+            buf, offsets[polarity], headers[polarity], new_events[polarity], bounds, sink
+        )
+        for j in np.flatnonzero(bounds.outside):
+            i = polarity[j]
+            ts = device(i, payload(i)[: number[i] * caer.POLARITY_SIZE].view("<u4")[1::2])
+            problem = _outside_problem("polarity", ts, bounds.lo[j], bounds.hi[j], arrival[i])
+            self._damaged(start + i, problem, new_events[i])
         first_event_device = None
-        if len(polarity):
-            last = polarity[-1]
-            first_ts = int(payload(last)[4:8].view("<u4")[0]) & caer.TS_MASK
-            first_event_device = first_ts | int(headers["eoverflow"][last]) << caer.TS_BITS
+        if (~bounds.outside).any():
+            last = polarity[~bounds.outside][-1]
+            first_event_device = int(device(last, payload(last)[4:8].view("<u4"))[0])
 
         frame_t, frame_exposure, frame_images = [], [], []
-        for i in np.flatnonzero(ok & (etype == caer.FRAME) & (number > 0)):
+        frames = np.flatnonzero(ok & (etype == caer.FRAME) & (number > 0))
+        frame_bounds = _bounds(fit, arrival[frames])
+        for i, lo, hi in zip(frames, frame_bounds.lo, frame_bounds.hi):
             words = payload(i)[: caer.FRAME_HEADER_SIZE].view("<u4").astype(np.int64)
+            t_end = int(device(i, words[2:3])[0])
             if words[5] != caer.WIDTH or words[6] != caer.HEIGHT:
                 problem = f"frame of {words[5]}x{words[6]} pixels, expected {caer.WIDTH}x{caer.HEIGHT}"
                 self._damaged(start + i, problem, new[i])
                 continue
+            if not lo <= t_end <= hi:
+                self._damaged(start + i, _outside_problem("frame", np.array([t_end]), lo, hi, arrival[i]), new[i])
+                continue
             overflow = int(headers["eoverflow"][i]) << caer.TS_BITS
-            t_end = words[2] | overflow
             exposure = [w | overflow for w in (words[3], words[4])]
             frame_t.append(t_end)
             frame_exposure.append([e - (1 << caer.TS_BITS) if e > t_end and overflow else e for e in exposure])
@@ -275,10 +337,16 @@ class PacketDecoder:
         )
 
     def _decode_polarity(
-        self, buf: np.ndarray, offsets: np.ndarray, headers: np.ndarray, new: np.ndarray, sink: EventSink | None
+        self,
+        buf: np.ndarray,
+        offsets: np.ndarray,
+        headers: np.ndarray,
+        new: np.ndarray,
+        bounds: TimeBounds,
+        sink: EventSink | None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Valid, on-sensor events of polarity packets, time-sorted (into ``sink`` if given); invalid and off-sensor
-        ones counted for rows not yet seen."""
+        """Valid, on-sensor events of polarity packets within ``bounds``, time-sorted (into ``sink`` if given);
+        invalid and off-sensor ones counted for rows not yet seen, packets beyond the bounds marked in them."""
         empty = np.zeros(0, np.int64), np.zeros(0, np.uint16), np.zeros(0, np.uint16), np.zeros(0, np.uint8)
         if len(offsets) == 0:
             return empty
@@ -287,9 +355,9 @@ class PacketDecoder:
         packets = starts, number, headers["eoverflow"].astype(np.int64), new
         sensor = caer.WIDTH, caer.HEIGHT, self._rotate180  # rotated after the sensor-bounds check
         if sink is not None:
-            invalid, off_sensor, in_order = sink.decode(words, packets, sensor)
+            invalid, off_sensor, in_order = sink.decode(words, packets, sensor, bounds)
         if sink is None or not in_order:
-            events, invalid, off_sensor, in_order = decode_device(words, packets, sensor)
+            events, invalid, off_sensor, in_order = decode_device(words, packets, sensor, bounds)
             if not in_order:
                 order = np.argsort(events[0], kind="stable")
                 events = tuple(a[order] for a in events)
@@ -300,11 +368,11 @@ class PacketDecoder:
         self._diag.unsorted_packets += int(not in_order and new.any())
         return empty if sink is not None else events
 
-    def iter_groups(self, first: int, last: int, events: bool = True) -> Iterator[DecodedGroup]:
-        """Decoded groups of rows [first, last), in order."""
+    def iter_groups(self, first: int, last: int, fit: ClockFit | None, events: bool = True) -> Iterator[DecodedGroup]:
+        """Decoded groups of rows [first, last) on the clock ``fit``, in order."""
         ranges, _ = self.group_ranges(first, last)
         for a, b, header in ranges:
-            yield self.decode_rows(a, b, header, events)
+            yield self.decode_rows(a, b, header, fit, events)
 
     def clock_samples(self, start: int, stop: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Rows, last device µs and host arrival µs of the sound polarity and frame packets among rows [start, stop),

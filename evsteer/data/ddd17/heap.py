@@ -94,8 +94,8 @@ class HeapCells:
             and h5py.check_vlen_dtype(dataset.dtype) == np.dtype(np.uint8)
         )
 
-    def read(self, start: int, stop: int, column: int) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-        """(the mapped file as uint8, offsets int64, lengths int64) of cells [start, stop) of ``column``, or None."""
+    def _refs(self, start: int, stop: int, column: int) -> np.ndarray | None:
+        """The on-disk references (REF_DTYPE) of cells [start, stop) of ``column``, or None."""
         rows, cols = self._dataset.chunks
         refs = []
         for row in range(start // rows * rows, stop, rows):
@@ -107,7 +107,18 @@ class HeapCells:
                 return None
             refs.append(np.frombuffer(raw, REF_DTYPE).reshape(rows, cols)[:, column % cols])
         first = start // rows * rows
-        ref = np.concatenate(refs)[start - first : stop - first]
+        return np.concatenate(refs)[start - first : stop - first]
+
+    def lengths(self, start: int, stop: int, column: int) -> np.ndarray | None:
+        """Byte lengths (int64) of cells [start, stop) of ``column`` from their references alone, or None."""
+        ref = self._refs(start, stop, column)
+        return None if ref is None else ref["length"].astype(np.int64)
+
+    def read(self, start: int, stop: int, column: int) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """(the mapped file as uint8, offsets int64, lengths int64) of cells [start, stop) of ``column``, or None."""
+        ref = self._refs(start, stop, column)
+        if ref is None:
+            return None
         try:
             with open(self._filename, "rb") as f:
                 buf = np.frombuffer(mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ), np.uint8)

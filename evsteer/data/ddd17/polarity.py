@@ -10,6 +10,7 @@ the window of the read.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -68,19 +69,32 @@ def _store(words, start, number, high, sensor, clock, shift, out, n) -> bool:
 
 
 @njit(cache=True, nogil=True)
-def _decode(words, packets, sensor, clock, window, last_t, out):
+def _within(words, start, number, high, lo, hi) -> bool:
+    """Whether every event of a packet (valid or not: a filter clears the bit, not the time) has lo <= d <= hi."""
+    for q in range(start + 1, start + 2 * number, 2):
+        d = (np.int64(words[q]) & caer.TS_MASK) | high
+        if d < lo or d > hi:
+            return False
+    return True
+
+
+@njit(cache=True, nogil=True)
+def _decode(words, packets, bounds, sensor, clock, window, last_t, out, damaged):
     """Valid, on-sensor events of packets k (``numbers[k]`` (data, ts) word pairs from ``words[starts[k]]``, epoch
     ``overflows[k]``) written from index 0 of ``out`` (t, x, y, p arrays), with host µs t = d + rint((d - ref) * slope
     + offset) (the arithmetic of ``ClockFit.to_host``, ``clock`` = (ref, slope, offset)) where window[0] <= t <=
     window[1].
 
-    ``packets`` = (starts, numbers, overflows, counted), ``sensor`` = (width, height, rotate180). Returns (events
-    written, invalid and off-sensor events of the packets ``counted``, whether device times were in order, whether
-    host times were in order after ``last_t``, the last host time written). A packet whose events are all valid, on
-    the sensor, in order and inside the window (most) is checked by reductions, then stored without a branch: 0.28 s
-    for 60 M events in cache, against 0.35-0.42 s through the event-by-event loop that the other packets take.
+    ``packets`` = (starts, numbers, overflows, counted), ``bounds`` = (lo, hi) device µs each packet's events must lie
+    in: a packet with any event outside is skipped whole and marked in ``damaged``. ``sensor`` = (width, height,
+    rotate180). Returns (events written, invalid and off-sensor events of the packets ``counted``, whether device times
+    were in order, whether host times were in order after ``last_t``, the last host time written). A packet whose
+    events are all valid, on the sensor, in order and inside the window (most) is checked by reductions, then stored
+    without a branch: 0.28 s for 60 M events in cache, against 0.35-0.42 s through the event-by-event loop that the
+    other packets take. Its bounds cost two comparisons (its events are in order); the other packets one more pass.
     """
     starts, numbers, overflows, counted = packets
+    lo, hi = bounds
     t_out, x_out, y_out, p_out = out
     width, height, rotate = sensor
     shift = np.int64(np.rint(clock[2]))  # the same as the float arithmetic where slope is 0: (d - ref) * 0 + offset
@@ -91,6 +105,9 @@ def _decode(words, packets, sensor, clock, window, last_t, out):
         if number > 0 and _clean(words, start, number, width, height):
             first_d = (np.int64(words[start + 1]) & caer.TS_MASK) | high
             end_d = (np.int64(words[start + 2 * number - 1]) & caer.TS_MASK) | high
+            if first_d < lo[k] or end_d > hi[k]:
+                damaged[k] = True
+                continue
             first_t, end_t = _host(first_d, clock, shift), _host(end_d, clock, shift)
             inside = first_t >= window[0] and end_t <= window[1]
             if (
@@ -101,6 +118,9 @@ def _decode(words, packets, sensor, clock, window, last_t, out):
             ):  # host times in order, so all of them inside the window
                 n, last_d, last_t = n + number, end_d, end_t
                 continue
+        elif not _within(words, start, number, high, lo[k], hi[k]):
+            damaged[k] = True
+            continue
         for q in range(start, start + 2 * number, 2):
             data = np.int64(words[q])
             if data & 1 == 0:
@@ -135,14 +155,34 @@ def packet_words(buf: np.ndarray, offsets: np.ndarray, numbers: np.ndarray) -> t
     return joined, 2 * (np.cumsum(numbers) - numbers)
 
 
+class TimeBounds(NamedTuple):
+    """Device µs [lo, hi] that each packet's events must lie in, and ``outside``: the packets the decode found with an
+    event beyond them (it fills this mask, and skips those packets whole)."""
+
+    lo: np.ndarray
+    hi: np.ndarray
+    outside: np.ndarray
+
+    @classmethod
+    def unbounded(cls, n: int) -> TimeBounds:
+        """Bounds that every device time meets, for ``n`` packets."""
+        return cls(np.full(n, INT64_MIN, np.int64), np.full(n, INT64_MAX, np.int64), np.zeros(n, bool))
+
+
 def decode_device(
-    words: np.ndarray, packets: tuple[np.ndarray, ...], sensor: tuple[int, int, bool]
+    words: np.ndarray,
+    packets: tuple[np.ndarray, ...],
+    sensor: tuple[int, int, bool],
+    bounds: TimeBounds | None = None,
 ) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray], int, int, bool]:
     """((device µs, x, y, p) in packet order, invalid and off-sensor counts, whether device times were in order) of
-    ``packets`` = (starts, numbers, overflows, counted) as ``_decode`` takes them."""
+    ``packets`` = (starts, numbers, overflows, counted) as ``_decode`` takes them, within ``bounds`` (default none)."""
     size = int(packets[1].sum())
+    bounds = TimeBounds.unbounded(len(packets[0])) if bounds is None else bounds
     out = np.empty(size, np.int64), np.empty(size, np.uint16), np.empty(size, np.uint16), np.empty(size, np.uint8)
-    n, invalid, off_sensor, in_order, _, _ = _decode(words, packets, sensor, _IDENTITY, _EVERYTHING, INT64_MIN, out)
+    n, invalid, off_sensor, in_order, _, _ = _decode(
+        words, packets, bounds[:2], sensor, _IDENTITY, _EVERYTHING, INT64_MIN, out, bounds.outside
+    )
     return tuple(a[:n] for a in out), invalid, off_sensor, in_order
 
 
@@ -178,17 +218,23 @@ class EventSink:
         self.out, self.n = out, 0
 
     def decode(
-        self, words: np.ndarray, packets: tuple[np.ndarray, ...], sensor: tuple[int, int, bool]
+        self,
+        words: np.ndarray,
+        packets: tuple[np.ndarray, ...],
+        sensor: tuple[int, int, bool],
+        bounds: TimeBounds | None = None,
     ) -> tuple[int, int, bool]:
         """Decode packets straight into the buffer: (invalid, off-sensor counts, whether device times were in order).
-        Events out of device-time order are left uncommitted, for the caller to sort and ``put``."""
+        Events out of device-time order are left uncommitted, for the caller to sort and ``put``; packets beyond
+        ``bounds`` (default none) are skipped and marked in it."""
         part = self.out[self.n :]
         if int(packets[1].sum()) > len(part):
             raise ValueError(f"{int(packets[1].sum())} events do not fit the {len(part)} left in the event buffer")
         clock = (float(self.fit.device_ref_us), float(self.fit.slope), float(self.fit.offset_us))
         out = part["t"], part["x"], part["y"], part["p"]
+        bounds = TimeBounds.unbounded(len(packets[0])) if bounds is None else bounds
         n, invalid, off_sensor, device_in_order, host_in_order, last_t = _decode(
-            words, packets, sensor, clock, self._window, self._last_t, out
+            words, packets, bounds[:2], sensor, clock, self._window, self._last_t, out, bounds.outside
         )
         if device_in_order:
             self.n += n

@@ -144,7 +144,7 @@ class Recording:
             chunks = [(a, min(a + CHUNK_ROWS, self._n_rows)) for a in range(0, self._n_rows, CHUNK_ROWS)]
             resets, samples = find_resets(self._decoder.clock_samples, chunks)
         if len(samples.row) == 0:
-            for _ in self._decoder.iter_groups(0, self._n_rows):  # counts the damage (raises on it when strict)
+            for _ in self._decoder.iter_groups(0, self._n_rows, None):  # counts the damage (raises when strict)
                 pass
             raise self._error("no polarity events or frames in the whole recording")
         segments = []
@@ -165,7 +165,7 @@ class Recording:
     def _groups(self, first: int, last: int, events: bool = True) -> Iterator[tuple[DecodedGroup, ClockFit]]:
         """Decoded groups of rows [first, last), none across a clock reset, each with its clock fit."""
         for a, b, fit in self._pieces(first, last):
-            for group in self._decoder.iter_groups(a, b, events):
+            for group in self._decoder.iter_groups(a, b, fit, events):
                 yield group, fit
 
     # ---------------------------------------------------------------- public reads
@@ -216,7 +216,7 @@ class Recording:
             for fit, ranges, _ in pieces:
                 sink.fit = fit
                 for a, b, header in ranges:
-                    group = self._decoder.decode_rows(a, b, header, sink=sink)
+                    group = self._decoder.decode_rows(a, b, header, fit, sink=sink)
                     if group.first_event_device is not None:
                         tail_first = int(fit.to_host(group.first_event_device))
             blocks.append(sink.out[: sink.n])
