@@ -43,7 +43,8 @@ class Diagnostics:
     """What was skipped while decoding, for reasons other than the normal zero tail.
 
     Counts cover the rows decoded so far, each row once (``rows_decoded`` of ``rows``); ``Recording.scan()`` decodes
-    all of them.
+    all of them. ``damaged_packets`` are packets skipped whole: a header that disagrees with its payload, or
+    timestamps outside what the packet's arrival allows (seen once its events, or its frame, are decoded).
     """
 
     rows: int = 0
