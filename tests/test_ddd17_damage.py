@@ -11,7 +11,7 @@ import h5py
 import numpy as np
 import pytest
 from test_ddd17_clock import read_rows, reset_packet, write_rows
-from test_ddd17_decode import polarity_rows
+from test_ddd17_decode import gzip_copy, polarity_rows
 
 from evsteer.cli.inspect import main
 from evsteer.data.ddd17 import ClockModel, Recording, RecordingError, caer, write_recording
@@ -151,8 +151,11 @@ def test_a_header_claiming_2_31_events_allocates_nothing(clean, tmp_path, capsys
         assert rec.diagnostics.damage_examples == [
             f"dvs/data row {row}: enumber {2**31 - 1} outside 0..ecapacity {capacity}"
         ]
-        t = rec.events()["t"]
-        np.testing.assert_array_equal(window, rec.events()[(t >= a) & (t < b)])
+        full = rec.events()
+        np.testing.assert_array_equal(window, full[(full["t"] >= a) & (full["t"] < b)])
+    with Recording(gzip_copy(path, tmp_path / "gzip.hdf5")) as rec:  # sizes read through h5py, not the heap
+        np.testing.assert_array_equal(rec.events(), full)
+        assert rec.diagnostics.damaged_packets == 1
     check_damage(clean, path, [row], capsys)
 
 
