@@ -20,6 +20,7 @@ from hydra.core.override_parser.overrides_parser import OverridesParser
 from mlflow.tracking import MlflowClient
 
 from evsteer.tables.spec import compose_job, compose_train
+from evsteer.training.store import create_store
 from evsteer.training.tracking import run_tags
 
 TESTED = "test/rmse_deg"  # a run with this metric was trained and tested
@@ -130,7 +131,9 @@ def trained(client: MlflowClient, experiments: list[str], config_hash: str) -> b
 
 
 def estimate(tracking_uri: str, args: Sequence[str]) -> Estimate:
-    """The estimate of the multirun ``evsteer-train ARGS`` whose runs go to this store."""
+    """The estimate of the multirun ``evsteer-train ARGS`` whose runs go to this store (created here if new, once,
+    under its lock: the sweep is about to make its runs in it)."""
+    create_store(tracking_uri)
     client = MlflowClient(tracking_uri=tracking_uri)
     experiments = [e.experiment_id for e in client.search_experiments()]
     jobs = sweep_jobs(args)

@@ -23,6 +23,7 @@ from mlflow.tracking import MlflowClient
 from omegaconf import DictConfig, OmegaConf
 
 from evsteer.common import stable_hash
+from evsteer.training.store import create_store
 
 # Keys that say where things go or how fast they run, not what is computed: left out of ``config_hash``.
 BOOKKEEPING_KEYS = (
@@ -49,7 +50,9 @@ BOOKKEEPING_KEYS = (
 
 
 def ensure_experiment(tracking_uri: str, name: str, artifact_location: str | None) -> str:
-    """Id of experiment ``name``, created (with the store's schema) on first use with a pinned artifact location."""
+    """Id of experiment ``name``, created on first use with a pinned artifact location; the store itself is created
+    first, once, under a file lock (``store.create_store``)."""
+    create_store(tracking_uri)
     client = MlflowClient(tracking_uri=tracking_uri)
     experiment = client.get_experiment_by_name(name)
     if experiment is not None:
@@ -64,8 +67,8 @@ def ensure_experiment(tracking_uri: str, name: str, artifact_location: str | Non
 
 
 class CreateExperiment(Callback):
-    """Hydra callback: create the store and the experiment once in the launching process of a multirun, so that
-    parallel jobs never race on a fresh SQLite schema."""
+    """Hydra callback: create the store and the experiment once in the launching process of a multirun, before its
+    jobs start (jobs launched apart, by hand or by a scheduler, are serialised by the store's lock instead)."""
 
     def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
         ensure_experiment(config.logger.tracking_uri, config.logger.experiment_name, config.logger.artifact_location)
