@@ -5,7 +5,8 @@ evsteer-table table6 --sweep table6-20261212T101500123456
 evsteer-table all --tracking-uri http://mlflow.example:5000
 
 A table never replaces one already there that has more seeds or more finished cells: it goes beside it, into
-results/local/, with a comparison; --force replaces it.
+results/local/, with a comparison; --force replaces it. A table with no finished run at all is never written (exit
+2), --force or not, and neither is anything read from a SQLite store whose file does not exist (a typo in the URI).
 """
 
 from __future__ import annotations
@@ -20,9 +21,10 @@ from mlflow.tracking import MlflowClient
 
 from evsteer.tables.aggregate import TableResult, collect
 from evsteer.tables.figures import figure6, figure7, figure8, learning_curve
-from evsteer.tables.guard import LOCAL, Committed, comparison, coverage, keeps, read_committed
+from evsteer.tables.guard import LOCAL, Committed, comparison, coverage, keeps, read_committed, require_numbers
 from evsteer.tables.render import write_table
 from evsteer.tables.spec import compose_train, load_table_spec, table_names
+from evsteer.training.store import require_store
 
 
 @dataclass
@@ -54,9 +56,11 @@ def build_table(
     name: str, tracking_uri: str, results_dir: Path, sweep_id: str | None, command: str, force: bool
 ) -> Built:
     """Write ``<results>/<name>.md/.csv`` and the figures that come from this table, or, unless ``force``, write
-    them into ``<results>/local/`` where the table there has more seeds or more finished cells."""
+    them into ``<results>/local/`` where the table there has more seeds or more finished cells; nothing where no
+    cell has a number (``guard.NothingToWrite``)."""
     client = MlflowClient(tracking_uri=tracking_uri)
     result = collect(client, load_table_spec(name), sweep_id)
+    require_numbers(result, tracking_uri)
     committed = None if force else read_committed(results_dir / f"{name}.csv")
     kept = committed if keeps(committed, result) else None
     out = results_dir / LOCAL if kept else results_dir
@@ -91,12 +95,18 @@ def main(argv: list[str] | None = None) -> int:
     tracking_uri = args.tracking_uri or train.logger.tracking_uri
     results_dir = args.results_dir or Path(train.paths.results_dir)
     try:
-        for name in tables if args.table == "all" else (args.table,):
-            print("\n".join(build_table(name, tracking_uri, results_dir, args.sweep, command, args.force).report()))
+        require_store(tracking_uri)
     except ValueError as exc:
         print(f"evsteer-table: {exc}", file=sys.stderr)
         return 2
-    return 0
+    refused = 0
+    for name in tables if args.table == "all" else (args.table,):
+        try:
+            print("\n".join(build_table(name, tracking_uri, results_dir, args.sweep, command, args.force).report()))
+        except ValueError as exc:  # this table only: the others of ``all`` are still written
+            print(f"evsteer-table: {exc}", file=sys.stderr)
+            refused += 1
+    return 2 if refused else 0
 
 
 if __name__ == "__main__":

@@ -1,4 +1,5 @@
-"""Keep a committed table that has more seeds or more finished cells than a new one, and compare the two.
+"""Never write a table without a number over one that may have them; keep a committed table that has more seeds or
+more finished cells than a new one, and compare the two.
 
 A table's coverage is its most seeds over cells and its number of finished cells (status ``ok`` in its CSV). A new
 table with less of either goes beside the committed one, into ``<results>/local/``, unless it is forced; the
@@ -58,6 +59,29 @@ def coverage(result: TableResult) -> Coverage:
     """The coverage of a new table, counted as its CSV will count it."""
     seeds = max((len(c.values(m)) for c in result.cells.values() for m in METRICS), default=0)
     return Coverage(seeds, sum(cell_status(c) == OK for c in result.cells.values()))
+
+
+class NothingToWrite(ValueError):
+    """A table whose store has no finished run for any of its cells."""
+
+
+def require_numbers(result: TableResult, store: str) -> None:
+    """Refuse a table in which no cell has a number: written, it would only say 'missing' (or 'n/a'), perhaps over
+    a committed table that has them."""
+    if coverage(result).finished:
+        return
+    name = result.spec.name
+    if not result.runs:
+        raise NothingToWrite(
+            f"{name}: the store {store} has no finished run of {name}, nothing written: make them with "
+            f"evsteer-reproduce {name}, or give the store that has them with --tracking-uri"
+        )
+    reasons = sorted({c.unavailable for c in result.cells.values() if c.unavailable})
+    raise NothingToWrite(
+        f"{name}: sweep {result.sweep_id} in {store} has no cell with a number"
+        f"{' (unavailable: ' + '; '.join(reasons) + ')' if reasons else ''}, nothing written: "
+        f"choose another sweep with --sweep, or run the table again with evsteer-reproduce {name}"
+    )
 
 
 def keeps(committed: Committed | None, result: TableResult) -> bool:
