@@ -18,6 +18,7 @@ from typing import Any
 
 from hydra.experimental.callback import Callback
 from hydra.utils import get_class
+from mlflow.entities import RunTag
 from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
 from omegaconf import DictConfig, OmegaConf
@@ -189,10 +190,29 @@ def adopt_run(client: MlflowClient, run: Any, sweep_id: str | None) -> None:
 
 
 def record_unavailable(client: MlflowClient, experiment_id: str, tags: Mapping[str, str], reason: str) -> str:
-    """A finished run without metrics that says why this cell could not run (tables show the reason)."""
-    run = client.create_run(experiment_id, run_name=run_name(tags), tags={**tags, "unavailable": reason})
-    client.set_terminated(run.info.run_id, "FINISHED")
-    return run.info.run_id
+    """A finished run without metrics that says why this cell could not run (tables show the reason). One per
+    config: a re-run of the cell updates its record (the reason, the commit, and the sweep it now counts in) instead
+    of adding another."""
+    record = unavailable_record(client, experiment_id, tags["config_hash"])
+    if record is None:
+        run = client.create_run(experiment_id, run_name=run_name(tags), tags={**tags, "unavailable": reason})
+        client.set_terminated(run.info.run_id, "FINISHED")
+        return run.info.run_id
+    kept = ("sweep_id", "sweeps")  # the sweeps it counted in stay; adopt_run adds this one
+    fresh = {key: value for key, value in {**tags, "unavailable": reason}.items() if key not in kept}
+    client.log_batch(record.info.run_id, tags=[RunTag(key, value) for key, value in fresh.items()])
+    adopt_run(client, record, tags.get("sweep_id"))
+    return record.info.run_id
+
+
+def unavailable_record(client: MlflowClient, experiment_id: str, config_hash: str) -> Any | None:
+    """The latest record that this config could not run, if any."""
+    runs = client.search_runs(
+        [experiment_id],
+        filter_string=f"tags.config_hash = '{config_hash}' and attributes.status = 'FINISHED'",
+        order_by=["attributes.start_time DESC"],
+    )
+    return next((r for r in runs if r.data.tags.get("unavailable")), None)
 
 
 def run_name(tags: Mapping[str, str]) -> str:
