@@ -24,11 +24,13 @@ from typing import Any
 import psutil
 from hydra.experimental.callback import Callback
 from hydra.utils import get_class
+from mlflow.entities import RunTag
 from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
 from omegaconf import DictConfig, OmegaConf
 
 from evsteer.common import START_TIME_SLACK_S, process_start_time, stable_hash
+from evsteer.training.store import create_store
 
 log = logging.getLogger(__name__)
 
@@ -57,7 +59,9 @@ BOOKKEEPING_KEYS = (
 
 
 def ensure_experiment(tracking_uri: str, name: str, artifact_location: str | None) -> str:
-    """Id of experiment ``name``, created (with the store's schema) on first use with a pinned artifact location."""
+    """Id of experiment ``name``, created on first use with a pinned artifact location; the store itself is created
+    first, once, under a file lock (``store.create_store``)."""
+    create_store(tracking_uri)
     client = MlflowClient(tracking_uri=tracking_uri)
     experiment = client.get_experiment_by_name(name)
     if experiment is not None:
@@ -72,8 +76,8 @@ def ensure_experiment(tracking_uri: str, name: str, artifact_location: str | Non
 
 
 class CreateExperiment(Callback):
-    """Hydra callback: create the store and the experiment once in the launching process of a multirun, so that
-    parallel jobs never race on a fresh SQLite schema."""
+    """Hydra callback: create the store and the experiment once in the launching process of a multirun, before its
+    jobs start (jobs launched apart, by hand or by a scheduler, are serialised by the store's lock instead)."""
 
     def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
         ensure_experiment(config.logger.tracking_uri, config.logger.experiment_name, config.logger.artifact_location)
@@ -239,10 +243,29 @@ def adopt_run(client: MlflowClient, run: Any, sweep_id: str | None) -> None:
 
 
 def record_unavailable(client: MlflowClient, experiment_id: str, tags: Mapping[str, str], reason: str) -> str:
-    """A finished run without metrics that says why this cell could not run (tables show the reason)."""
-    run = client.create_run(experiment_id, run_name=run_name(tags), tags={**tags, "unavailable": reason})
-    client.set_terminated(run.info.run_id, "FINISHED")
-    return run.info.run_id
+    """A finished run without metrics that says why this cell could not run (tables show the reason). One per
+    config: a re-run of the cell updates its record (the reason, the commit, and the sweep it now counts in) instead
+    of adding another."""
+    record = unavailable_record(client, experiment_id, tags["config_hash"])
+    if record is None:
+        run = client.create_run(experiment_id, run_name=run_name(tags), tags={**tags, "unavailable": reason})
+        client.set_terminated(run.info.run_id, "FINISHED")
+        return run.info.run_id
+    kept = ("sweep_id", "sweeps")  # the sweeps it counted in stay; adopt_run adds this one
+    fresh = {key: value for key, value in {**tags, "unavailable": reason}.items() if key not in kept}
+    client.log_batch(record.info.run_id, tags=[RunTag(key, value) for key, value in fresh.items()])
+    adopt_run(client, record, tags.get("sweep_id"))
+    return record.info.run_id
+
+
+def unavailable_record(client: MlflowClient, experiment_id: str, config_hash: str) -> Any | None:
+    """The latest record that this config could not run, if any."""
+    runs = client.search_runs(
+        [experiment_id],
+        filter_string=f"tags.config_hash = '{config_hash}' and attributes.status = 'FINISHED'",
+        order_by=["attributes.start_time DESC"],
+    )
+    return next((r for r in runs if r.data.tags.get("unavailable")), None)
 
 
 def run_name(tags: Mapping[str, str]) -> str:
