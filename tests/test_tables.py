@@ -11,7 +11,7 @@ from mlflow.tracking import MlflowClient
 
 from evsteer.cli.reproduce import seed_override
 from evsteer.tables.aggregate import collect
-from evsteer.tables.estimate import MEASURED_CPU_SECONDS, estimate, job_tags
+from evsteer.tables.estimate import MEASURED_CPU_SECONDS, estimate, job_tags, trained
 from evsteer.tables.estimate import sweep_jobs as estimate_jobs
 from evsteer.tables.figures import figure6, figure7, figure8, learning_curve, relative_error_by_angle
 from evsteer.tables.render import render_markdown, write_table
@@ -213,6 +213,19 @@ def test_aggregation_takes_the_latest_complete_sweep_and_ignores_failed_and_dupl
     assert not chosen.complete and not chosen.cells[("200", "events")].runs
     with pytest.raises(ValueError, match="no finished runs of table1 in sweep 'nope'"):
         collect(client, load_table_spec("table1"), sweep_id="nope")
+
+
+def test_a_finished_run_with_non_finite_metrics_is_no_result(store):
+    """A NaN run that a store holds from before runs failed on NaN, the latest of its cell, neither shows as the
+    cell's number nor hides the cell's earlier result; nor does it count as trained for the estimate."""
+    client, experiment, _ = store
+    fill_table1(client, experiment, "s", skip={("200", 0)})
+    add_run(client, experiment, "table1", "50", "events", 0, "s", eva=float("nan"), rmse=float("nan"))
+    add_run(client, experiment, "table1", "200", "events", 0, "s", eva=float("inf"), rmse=1.0, config_hash="h200")
+    result = collect(client, load_table_spec("table1"))
+    assert result.cells[("50", "events")].values("eva") == [pytest.approx(0.52)]
+    assert not result.cells[("200", "events")].runs and not result.complete
+    assert not trained(client, [experiment], "h200")
 
 
 def test_a_resumed_sweep_adopts_the_runs_it_skipped(store):

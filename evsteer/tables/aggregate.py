@@ -2,8 +2,9 @@
 
 A run belongs to every sweep listed in its ``sweeps`` tag (a resumed sweep adopts the finished runs it skipped).
 Per cell and seed only the latest finished run counts, so a cell re-run never shows up twice; failed or unfinished
-runs are ignored; a finished run tagged ``unavailable`` (for example ImageNet weights that could not be had) makes
-the cell say why instead of showing a number.
+runs are ignored, and so are finished runs without finite test metrics (``tracking.tested_run``); a finished run
+tagged ``unavailable`` (for example ImageNet weights that could not be had) makes the cell say why instead of showing
+a number.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from mlflow.entities import Run
 from mlflow.tracking import MlflowClient
 
 from evsteer.tables.spec import TableSpec
+from evsteer.training.tracking import tested_run
 
 METRICS = ("eva", "rmse_deg")
 # Whose metric a cell reports: the model's on the test split (the table's number), the model's on its training
@@ -96,9 +98,11 @@ def table_runs(client: MlflowClient, table: str) -> list[Run]:
 
 
 def reduce_cells(spec: TableSpec, runs: list[Run]) -> dict[tuple[str, str], Cell]:
-    """One Cell per table cell: the latest finished run of each (cell, seed)."""
+    """One Cell per table cell: the latest finished run with a result (or an unavailable record) of each
+    (cell, seed)."""
     latest: dict[tuple[str, str, str], Run] = {}
-    for run in sorted(runs, key=lambda r: r.info.start_time or 0):
+    results = (r for r in runs if r.data.tags.get("unavailable") or tested_run(r))
+    for run in sorted(results, key=lambda r: r.info.start_time or 0):
         tags = run.data.tags
         latest[(tags.get("row", ""), tags.get("column", ""), tags.get("seed", ""))] = run
     cells = {key: Cell() for key in spec.cells}

@@ -21,9 +21,8 @@ from mlflow.tracking import MlflowClient
 
 from evsteer.tables.spec import compose_job, compose_train
 from evsteer.training.store import create_store
-from evsteer.training.tracking import run_tags
+from evsteer.training.tracking import run_tags, tested_run
 
-TESTED = "test/rmse_deg"  # a run with this metric was trained and tested
 # Seconds per run with the cpu preset on 2 idle cores, on the default of generator version 4 (results/README.md):
 # ResNet50 ~222 s (the mean of Table 1's 15 runs at 3c7015f: 354 s at 10 ms down to 154 s at 200 ms, the test split
 # growing with 1/T), ResNet18 ~80 s (the learning curve's 16-minute runs), PilotNet ~33 s and CNN-LSTM ~89 s (Table 6
@@ -113,7 +112,7 @@ def run_seconds(client: MlflowClient, experiments: list[str], model: str, preset
         if experiments
         else []
     )
-    durations = [(r.info.end_time - r.info.start_time) / 1000 for r in runs if TESTED in r.data.metrics]
+    durations = [(r.info.end_time - r.info.start_time) / 1000 for r in runs if tested_run(r)]
     if durations:
         return statistics.mean(durations), f"mean of {len(durations)} finished {model} {preset} runs in the store"
     if preset == "cpu" and model in MEASURED_CPU_SECONDS:
@@ -127,7 +126,7 @@ def trained(client: MlflowClient, experiments: list[str], config_hash: str) -> b
     runs = client.search_runs(
         experiments, filter_string=f"tags.config_hash = '{config_hash}' and attributes.status = 'FINISHED'"
     )
-    return any(TESTED in r.data.metrics and not r.data.tags.get("unavailable") for r in runs)
+    return any(tested_run(r) for r in runs)
 
 
 def estimate(tracking_uri: str, args: Sequence[str]) -> Estimate:

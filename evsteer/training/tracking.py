@@ -161,6 +161,15 @@ def run_tags(cfg: DictConfig) -> dict[str, str]:
     return {key: str(value) for key, value in tags.items()}
 
 
+def tested_run(run: Any) -> bool:
+    """Whether a finished run holds a result: test metrics, all of its final metrics finite, and no ``unavailable``
+    tag. Resuming, estimating and tables take only such runs as done (a NaN run is never a result)."""
+    metrics = run.data.metrics
+    return (
+        "test/rmse_deg" in metrics and not non_finite(final_metrics(metrics)) and not run.data.tags.get("unavailable")
+    )
+
+
 def finished_run(client: MlflowClient, experiment_id: str, tags: Mapping[str, str]) -> Any | None:
     """The latest finished run that computed this config (same ``config_hash`` and the same effective init: a
     random-init fallback never stands in for ImageNet weights) and has finite test metrics, if any."""
@@ -170,14 +179,7 @@ def finished_run(client: MlflowClient, experiment_id: str, tags: Mapping[str, st
         order_by=["attributes.start_time DESC"],
     )
     return next(
-        (
-            r
-            for r in runs
-            if "test/rmse_deg" in r.data.metrics
-            and not non_finite(final_metrics(r.data.metrics))
-            and not r.data.tags.get("unavailable")
-            and r.data.tags.get("init_effective") == tags.get("init_effective")
-        ),
+        (r for r in runs if tested_run(r) and r.data.tags.get("init_effective") == tags.get("init_effective")),
         None,
     )
 
