@@ -48,8 +48,8 @@ probe:
   alphas: [1.0e-3, 1.0e-2, 1.0e-1, 1.0, 10.0, 100.0, 1.0e3, 1.0e4, 1.0e5, 1.0e6]
 
 hydra:
-  searchpath:  # experiments/table/ is the `table` group (the paper tables)
-    - file://${project_root:}/experiments
+  searchpath:  # experiments/table/ (shipped as evsteer.experiments) is the `table` group (the paper tables)
+    - pkg://evsteer.experiments
   run:  # outputs/train/... for evsteer-train, outputs/probe/... for evsteer-probe (the same config)
     dir: ${paths.root_dir}/outputs/${oc.select:hydra.job.name,train}/${now:%Y-%m-%d}/${now:%H-%M-%S-%f}
   sweep:

@@ -9,12 +9,12 @@ import hydra
 from omegaconf import DictConfig
 
 from evsteer.data.prepare import prepare
-from evsteer.paths import CONF_DIR
+from evsteer.paths import CONF_SOURCE
 
 log = logging.getLogger(__name__)
 
 
-@hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="prepare")
+@hydra.main(version_base="1.3", config_path=CONF_SOURCE, config_name="prepare")
 def main(cfg: DictConfig) -> None:
     data = prepare(cfg.dataset, cfg.subset.name, cfg.modality, cfg.preparation)
     keys = (

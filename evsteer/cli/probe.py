@@ -14,11 +14,11 @@ import hydra
 from omegaconf import DictConfig
 
 from evsteer.data.prepare import prepare
-from evsteer.paths import CONF_DIR
+from evsteer.paths import CONF_SOURCE
 from evsteer.probe import linear_probe
 
 
-@hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="train")
+@hydra.main(version_base="1.3", config_path=CONF_SOURCE, config_name="train")
 def main(cfg: DictConfig) -> None:
     data = prepare(cfg.dataset, cfg.subset.name, cfg.modality, cfg.preparation)
     result = linear_probe(data, cfg.probe.grid, cfg.probe.alphas)

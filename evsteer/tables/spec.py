@@ -2,7 +2,8 @@
 (none for a study of ours, such as the learning curve).
 
 The tables are the Hydra ``table`` group, which the train config's search path finds in ``experiments/table/``
-(a name with a leading underscore is a base the tables share, not a table). The composed ``table`` node is also what
+(shipped as the package ``evsteer.experiments``; a name with a leading underscore is a base the tables share, not a
+table). The composed ``table`` node is also what
 each run of the table's sweep resolves to tag itself, so its ``row`` and ``column`` interpolations are left alone.
 """
 
@@ -12,12 +13,12 @@ import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from hydra import compose, initialize_config_dir
+from hydra import compose, initialize_config_module
 from hydra.core.global_hydra import GlobalHydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, open_dict
 
-from evsteer.paths import CONF_DIR
+from evsteer.paths import CONF_PACKAGE
 
 
 @dataclass(frozen=True)
@@ -48,8 +49,9 @@ class TableSpec:
 
 
 def compose_train(overrides: Sequence[str] = (), with_hydra: bool = False) -> DictConfig:
-    """The train config as Hydra composes it from ``conf/`` with these overrides; Hydra's own node only if asked."""
-    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+    """The train config as Hydra composes it from the package's ``conf/`` with these overrides; Hydra's own node
+    only if asked."""
+    with initialize_config_module(config_module=CONF_PACKAGE, version_base="1.3"):
         return compose("train", overrides=list(overrides), return_hydra_config=with_hydra)
 
 
@@ -66,7 +68,7 @@ def compose_job(overrides: Sequence[str] = ()) -> DictConfig:
 @functools.cache
 def table_names() -> tuple[str, ...]:
     """The tables of the ``table`` group on the train config's search path, without the bases."""
-    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+    with initialize_config_module(config_module=CONF_PACKAGE, version_base="1.3"):
         options = GlobalHydra.instance().config_loader().get_group_options("table", config_name="train")
     return tuple(name for name in options if not name.startswith("_"))
 

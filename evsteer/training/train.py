@@ -28,7 +28,7 @@ from pytorch_lightning.loggers import MLFlowLogger
 from evsteer.data.prepare import prepare
 from evsteer.metrics import steering_metrics
 from evsteer.models.resnet import ImageNetWeightsError, load_imagenet_state_dict
-from evsteer.paths import CONF_DIR
+from evsteer.paths import CONF_SOURCE
 from evsteer.probe import linear_probe
 from evsteer.training import tracking
 from evsteer.training.datamodule import SteeringDataModule
@@ -205,7 +205,7 @@ def train(cfg: DictConfig) -> dict[str, float]:
 tracking.code_version()  # the commit of the code this process loaded
 
 
-@hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="train")
+@hydra.main(version_base="1.3", config_path=CONF_SOURCE, config_name="train")
 def main(cfg: DictConfig) -> float:
     """Console entry point; returns the test RMSE (for Hydra sweepers that optimise)."""
     return train(cfg).get("test/rmse_deg", float("nan"))

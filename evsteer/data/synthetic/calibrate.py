@@ -44,9 +44,10 @@ from evsteer.data.aedat4 import Aedat4Error, Aedat4Recording, read_aedat4
 from evsteer.data.synthetic.aps import ApsSensor
 from evsteer.data.synthetic.config import Condition, load_condition
 from evsteer.data.synthetic.dvs import DvsSensor, log_response
-from evsteer.paths import PROJECT_ROOT, RESULTS_DIR
+from evsteer.paths import CHECKOUT, RESULTS_DIR
 
-DEFAULT_FILE = PROJECT_ROOT / "tests" / "data" / "davis346-street" / "davis346-street.aedat4"
+RECORDING = Path("tests") / "data" / "davis346-street" / "davis346-street.aedat4"  # in a source checkout only
+DEFAULT_FILE = CHECKOUT / RECORDING if CHECKOUT else None
 POISSON_95_OF_ZERO = 3.0  # 95% upper bound of a Poisson mean when no event was seen
 FULL_SCALE = 255.0  # DV's frames are uint8
 MOVING_SIGMAS = 8.0
@@ -323,11 +324,18 @@ def write_report(rows: list[Row], recommended: dict[str, float], source: Path, o
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="evsteer-calibrate", description=__doc__.splitlines()[0])
-    parser.add_argument("file", nargs="?", default=str(DEFAULT_FILE), help="real DAVIS346 recording (.aedat4)")
+    parser.add_argument(
+        "file",
+        nargs="?",
+        default=DEFAULT_FILE,
+        help=f"real DAVIS346 recording (.aedat4); default: the checkout's {RECORDING}",
+    )
     parser.add_argument("--out", default=str(RESULTS_DIR), help="folder for calibration.md and calibration.csv")
     parser.add_argument("--condition", default="day", help="the synthetic condition compared (conf/synth/condition)")
     parser.add_argument("--step-us", type=float, default=1000.0, help="DVS emulation step between frames")
     args = parser.parse_args(argv)
+    if args.file is None:
+        parser.error(f"give the DAVIS346 recording to compare with: the default, {RECORDING}, is in a checkout only")
     try:
         rec = read_aedat4(args.file)
     except Aedat4Error as exc:

@@ -9,7 +9,7 @@ from hydra.utils import get_class, instantiate
 from omegaconf import DictConfig
 
 from evsteer.data.synthetic.dataset import SyntheticDataset
-from evsteer.paths import CONF_DIR
+from evsteer.paths import CONF_SOURCE
 
 
 def synthesize(cfg: DictConfig) -> Path:
@@ -23,7 +23,7 @@ def synthesize(cfg: DictConfig) -> Path:
     return dataset.generate(force=bool(cfg.force), preview=bool(cfg.preview))
 
 
-@hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="synth")
+@hydra.main(version_base="1.3", config_path=CONF_SOURCE, config_name="synth")
 def main(cfg: DictConfig) -> None:
     print(synthesize(cfg))
 

@@ -13,7 +13,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
-from hydra import compose, initialize_config_dir
+from hydra import compose, initialize_config_module
 from hydra.core.global_hydra import GlobalHydra
 from hydra.errors import MissingConfigException
 from omegaconf import MISSING, DictConfig, OmegaConf
@@ -24,7 +24,7 @@ from evsteer.data.synthetic.aps import ApsParams
 from evsteer.data.synthetic.dvs import DvsParams
 from evsteer.data.synthetic.render import Light
 from evsteer.data.synthetic.road import check_scenes
-from evsteer.paths import CONF_DIR
+from evsteer.paths import CONF_PACKAGE
 
 CONDITION_GROUP = "synth/condition"
 GENERATOR_VERSION = 4  # bump when the generator's output for a given config changes
@@ -65,7 +65,7 @@ def _hydra_on_conf_dir() -> Iterator[GlobalHydra]:
     running = GlobalHydra.instance().hydra if GlobalHydra.instance().is_initialized() else None
     GlobalHydra.instance().clear()
     try:
-        with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        with initialize_config_module(config_module=CONF_PACKAGE, version_base="1.3"):
             yield GlobalHydra.instance()
     finally:
         if running is not None:
