@@ -54,8 +54,11 @@ def config_dir(checkout: Path | None) -> Path:
     try:
         folder = Path(str(files(CONF_PACKAGE))).resolve()
     except ModuleNotFoundError as exc:
-        where = checkout or "the evsteer package"
-        raise InstallError(f"evsteer: the configs ({CONF_PACKAGE}) are not installed: pip install -e {where}") from exc
+        fix = f"install this checkout (pip install -e {checkout})" if checkout else "reinstall evsteer"
+        raise InstallError(
+            f"evsteer: its configs ({CONF_PACKAGE}) are not installed (an editable install older than the packaged "
+            f"configs, or a checkout on PYTHONPATH): {fix}"
+        ) from exc
     if checkout is not None and folder != checkout / "conf":
         raise InstallError(
             f"evsteer: the code runs from {checkout} but its configs ({CONF_PACKAGE}) from {folder}: "

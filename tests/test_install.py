@@ -144,3 +144,17 @@ def test_calibrate_asks_for_the_recording_outside_a_checkout(wheel_venv, tmp_pat
         [str(wheel_venv / "bin" / "evsteer-calibrate")], cwd=tmp_path, env=clean_env(), capture_output=True, text=True
     )
     assert done.returncode == 2 and "give the DAVIS346 recording to compare with" in done.stderr
+
+
+def test_a_checkout_on_pythonpath_without_its_install_is_refused(wheel_venv, tmp_path):
+    """The checkout's code on PYTHONPATH beside an installed wheel: its own configs are not importable, and the
+    wheel's would not be its own."""
+    done = subprocess.run(
+        [str(wheel_venv / "bin" / "python"), "-c", "import evsteer.paths"],
+        cwd=tmp_path,
+        env=clean_env(PYTHONPATH=str(ROOT)),
+        capture_output=True,
+        text=True,
+    )
+    assert done.returncode == 1 and "not installed (an editable install" in done.stderr
+    assert done.stderr.strip().splitlines()[-1].endswith(f"install this checkout (pip install -e {ROOT})")
