@@ -9,15 +9,26 @@ import re
 import shutil
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
 import pytest
+from setuptools import find_packages
 
 from evsteer.paths import CHECKOUT, CONF_DIR, InstallError, config_dir, find_workspace, is_checkout
 
 ROOT = Path(__file__).resolve().parents[1]
-SOURCES = ("pyproject.toml", "setup.py", "README.md", "evsteer", "conf", "experiments")  # what an sdist is built from
+SOURCES = ("pyproject.toml", "README.md", "evsteer", "conf", "experiments")  # what an sdist is built from
 ROOT_DIR = "from evsteer.tables.spec import compose_train; print(compose_train().paths.root_dir)"
+
+
+def test_the_package_list_names_every_package_folder():
+    """pyproject.toml lists the packages (discovery cannot see conf/ and experiments/ under their package names): a
+    new package folder left off the list would be missing from the wheel."""
+    listed = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]
+    assert sorted(listed) == sorted(
+        [*find_packages(str(ROOT), include=["evsteer*"]), "evsteer.conf", "evsteer.experiments"]
+    )
 
 
 def clean_env(**extra: str) -> dict[str, str]:
