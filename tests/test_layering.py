@@ -13,7 +13,7 @@ import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "evsteer"
 LAYERS = (  # lowest first
-    ("evsteer.common", "evsteer.paths"),
+    ("evsteer.common", "evsteer.errors", "evsteer.schema", "evsteer.paths"),
     (
         "evsteer.metrics",
         "evsteer.data.events",

@@ -19,6 +19,7 @@ from evsteer.data.manifest import SUBSETS, read_manifest
 from evsteer.data.synthetic import SyntheticDataset, compose_config, generate_recording, load_condition
 from evsteer.data.synthetic.cli import synthesize
 from evsteer.data.synthetic.preview import write_preview
+from evsteer.errors import UserError
 from evsteer.paths import PROJECT_ROOT
 
 
@@ -198,7 +199,7 @@ def test_cli_takes_all_cores_for_n_jobs_minus_one(tmp_path, monkeypatch):
 
 
 def test_cli_refuses_a_dataset_that_is_not_synthetic():
-    with pytest.raises(SystemExit, match="dataset=ddd17 is not one"):
+    with pytest.raises(UserError, match="dataset=ddd17 is not one"):
         synthesize(compose_config("synth", ["dataset=ddd17"]))
 
 

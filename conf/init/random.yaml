@@ -1,4 +1,8 @@
 # Random init (PyTorch defaults): the paper's ablation, and the only choice for PilotNet and CNN-LSTM.
+defaults:
+  - /schema/init@_here_  # types and ranges: evsteer/schema.py
+  - _self_
+
 name: random
 pretrained: false
 weights: null

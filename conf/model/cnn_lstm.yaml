@@ -1,4 +1,8 @@
 # CNN-LSTM after Xu et al. 2017 without the segmentation loss, Table 6 baseline on grayscale.
+defaults:
+  - /schema/model@_here_  # types and ranges: evsteer/schema.py
+  - _self_
+
 name: cnn_lstm
 imagenet: false             # random init only
 min_input_px: 61            # its unpadded convolutions need at least 61 x 61 pixels

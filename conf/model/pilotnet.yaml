@@ -1,4 +1,8 @@
 # PilotNet (Bojarski et al. 2016), Table 6 baseline on grayscale; needs inputs of at least 61 x 61 pixels.
+defaults:
+  - /schema/model@_here_  # types and ranges: evsteer/schema.py
+  - _self_
+
 name: pilotnet
 imagenet: false             # random init only
 min_input_px: 61            # its unpadded convolutions need at least 61 x 61 pixels

@@ -1,4 +1,8 @@
 # ResNet50 conv layers -> global average pooling -> FC 1024 -> ReLU -> FC 1 (paper, Section 3.2.2).
+defaults:
+  - /schema/model@_here_  # types and ranges: evsteer/schema.py
+  - _self_
+
 name: resnet50
 imagenet: true              # accepts init=imagenet
 min_input_px: null          # any input size

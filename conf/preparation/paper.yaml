@@ -1,4 +1,8 @@
 # The paper's protocol (Sections 3.2.1 and 4.1); the choices it leaves open are marked "open".
+defaults:
+  - /schema/preparation@_here_  # types and ranges: evsteer/schema.py
+  - _self_
+
 name: paper
 crop: null                     # open: {top, left, height, width} in sensor pixels; null = the whole 346 x 260 frame
 output_size: [130, 173]        # open: (height, width) after the crop; counts are summed, frames area-averaged

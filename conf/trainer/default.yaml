@@ -1,4 +1,8 @@
 # Lightning Trainer; seeded runs on the CPU are deterministic.
+defaults:
+  - /schema/trainer@_here_  # types and ranges: evsteer/schema.py
+  - _self_
+
 _target_: pytorch_lightning.Trainer
 accelerator: cpu
 devices: 1

@@ -9,14 +9,19 @@ import hydra
 from omegaconf import DictConfig
 
 from evsteer.data.prepare import prepare
+from evsteer.errors import reports_user_errors, user_errors_in_one_line
 from evsteer.paths import CONF_DIR
+from evsteer.schema import check_ranges
 
 log = logging.getLogger(__name__)
 
 
+@reports_user_errors
 @hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="prepare")
 def main(cfg: DictConfig) -> None:
-    data = prepare(cfg.dataset, cfg.subset.name, cfg.modality, cfg.preparation)
+    with user_errors_in_one_line():
+        check_ranges(cfg)
+        data = prepare(cfg.dataset, cfg.subset.name, cfg.modality, cfg.preparation)
     keys = (
         "modality",
         "window_us",

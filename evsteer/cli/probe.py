@@ -14,14 +14,19 @@ import hydra
 from omegaconf import DictConfig
 
 from evsteer.data.prepare import prepare
+from evsteer.errors import reports_user_errors, user_errors_in_one_line
 from evsteer.paths import CONF_DIR
 from evsteer.probe import linear_probe
+from evsteer.schema import check_ranges
 
 
+@reports_user_errors
 @hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="train")
 def main(cfg: DictConfig) -> None:
-    data = prepare(cfg.dataset, cfg.subset.name, cfg.modality, cfg.preparation)
-    result = linear_probe(data, cfg.probe.grid, cfg.probe.alphas)
+    with user_errors_in_one_line():
+        check_ranges(cfg)
+        data = prepare(cfg.dataset, cfg.subset.name, cfg.modality, cfg.preparation)
+        result = linear_probe(data, cfg.probe.grid, cfg.probe.alphas)
     print(
         f"{cfg.dataset.name} / {cfg.subset.name} / {cfg.modality.name} {cfg.modality.window_ms:g} ms / "
         f"preparation {cfg.preparation.name} / preset {cfg.preset}"

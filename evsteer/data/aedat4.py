@@ -13,12 +13,13 @@ from pathlib import Path
 import numpy as np
 
 from evsteer.data.ddd17 import EVENT_DTYPE
+from evsteer.errors import UserError
 
 INSTALL_HINT = 'pip install "evsteer[davis]"'
 RATE_BIN_US = 1_000_000
 
 
-class Aedat4Error(ValueError):
+class Aedat4Error(UserError, ValueError):
     """An .aedat4 file that cannot be read (missing, damaged, or the decoder not installed); names the file."""
 
 

@@ -11,12 +11,13 @@ from __future__ import annotations
 
 import csv
 import os
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import ClassVar
 
 from evsteer.common import atomic_path
+from evsteer.errors import UserError
 
 SUBSETS = ("day", "day_sun", "evening", "night")
 ALL = "all"
@@ -24,7 +25,7 @@ COLUMNS = ("file", "subset", "seed", "duration_s", "config_hash")
 FLAGS = {"0": False, "1": True, "false": False, "true": True}
 
 
-class ManifestError(ValueError):
+class ManifestError(UserError, ValueError):
     """A manifest that cannot be used; the message names the file and the problem."""
 
 
@@ -47,32 +48,60 @@ def _flag(value: str | None, what: str, where: str) -> bool | None:
     return FLAGS[text.lower()]
 
 
-def read_manifest(path: str | os.PathLike) -> list[ManifestEntry]:
-    """Entries of a manifest, with ``file`` resolved against the manifest's folder."""
-    path = Path(path)
-    if not path.is_file():
-        raise ManifestError(f"{path}: no manifest file")
-    with open(path, newline="") as f:
-        reader = csv.DictReader(f)
-        missing = {"file", "subset"} - set(reader.fieldnames or ())
+def _rows(path: Path) -> Iterator[tuple[int, dict[str, str]]]:
+    """(line number, row) of a manifest, values stripped; a UTF-8 BOM, CRLF line ends and spaces after the commas
+    (as spreadsheets write them) are read as the same manifest."""
+    with open(path, newline="", encoding="utf-8-sig") as f:
+        reader = csv.DictReader(f, skipinitialspace=True)
+        reader.fieldnames = [name.strip() for name in reader.fieldnames or ()]
+        missing = {"file", "subset"} - set(reader.fieldnames)
         if missing:
             raise ManifestError(f"{path}: missing column(s) {sorted(missing)} (expected {', '.join(COLUMNS)})")
-        entries = []
-        for line, row in enumerate(reader, start=2):
-            subset = (row.get("subset") or "").strip()
-            if subset not in SUBSETS:
-                raise ManifestError(f"{path}:{line}: subset '{subset}' is not one of {', '.join(SUBSETS)}")
-            try:
-                seed = int(row["seed"]) if row.get("seed") else None
-                duration = float(row["duration_s"]) if row.get("duration_s") else None
-            except ValueError as exc:
-                raise ManifestError(f"{path}:{line}: {exc}") from None
-            rotate = _flag(row.get("rotate180"), "rotate180", f"{path}:{line}")
-            file = path.parent / row["file"].strip()
-            entries.append(ManifestEntry(file, subset, seed, duration, row.get("config_hash") or None, rotate))
+        for row in reader:
+            yield reader.line_num, {k: (v or "").strip() for k, v in row.items() if k is not None}
+
+
+def _entry(path: Path, line: int, row: dict[str, str]) -> ManifestEntry:
+    where = f"{path}:{line}"
+    if not row["file"]:
+        raise ManifestError(f"{where}: the file column is empty; name the recording, or delete the row")
+    if row["subset"] not in SUBSETS:
+        raise ManifestError(f"{where}: subset '{row['subset']}' is not one of {', '.join(SUBSETS)}")
+    try:
+        seed = int(row["seed"]) if row.get("seed") else None
+        duration = float(row["duration_s"]) if row.get("duration_s") else None
+    except ValueError as exc:
+        raise ManifestError(f"{where}: {exc}") from None
+    rotate = _flag(row.get("rotate180"), "rotate180", where)
+    file = path.parent / row["file"]
+    return ManifestEntry(file, row["subset"], seed, duration, row.get("config_hash") or None, rotate)
+
+
+def _refuse_duplicates(path: Path, entries: Sequence[tuple[int, ManifestEntry]]) -> None:
+    lines: dict[Path, list[int]] = {}
+    for line, entry in entries:
+        lines.setdefault(entry.file.resolve(), []).append(line)
+    for file, at in lines.items():
+        if len(at) > 1:
+            raise ManifestError(
+                f"{path}: {file.name} is listed {len(at)} times (lines {', '.join(map(str, at))}); keep one row"
+            )
+
+
+def read_manifest(path: str | os.PathLike) -> list[ManifestEntry]:
+    """Entries of a manifest, with ``file`` resolved against the manifest's folder; a file listed twice is refused."""
+    path = Path(path)
+    if not path.is_file():
+        folder = "" if path.parent.is_dir() else f" (no folder {path.parent})"
+        raise ManifestError(
+            f"{path}: no manifest file{folder}; point dataset.root (or dataset.manifest) at the recordings' folder, "
+            "and write manifest.csv there (columns: file, subset; see README)"
+        )
+    entries = [(line, _entry(path, line, row)) for line, row in _rows(path)]
     if not entries:
         raise ManifestError(f"{path}: the manifest lists no recordings")
-    return entries
+    _refuse_duplicates(path, entries)
+    return [entry for _, entry in entries]
 
 
 def write_manifest(path: str | os.PathLike, entries: Iterable[ManifestEntry]) -> Path:

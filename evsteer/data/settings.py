@@ -13,12 +13,13 @@ import numpy as np
 from evsteer.common import SENSOR_HEIGHT, SENSOR_WIDTH, stable_hash
 from evsteer.data.frames import crop
 from evsteer.data.split import SampleFilter
+from evsteer.errors import UserError
+from evsteer.schema import COMPRESSIONS
 
 CACHE_VERSION = 1
-COMPRESSIONS = ("blosc_lz4", "lzf", "gzip", "none")
 
 
-class PreparationError(ValueError):
+class PreparationError(UserError, ValueError):
     """A dataset or setting that cannot be turned into samples; the message names what is missing."""
 
 

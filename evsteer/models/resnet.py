@@ -16,10 +16,12 @@ import torch
 import torchvision
 from torch import nn
 
+from evsteer.errors import UserError
+
 ARCHS = {"resnet18": "ResNet18_Weights", "resnet50": "ResNet50_Weights"}
 
 
-class ImageNetWeightsError(RuntimeError):
+class ImageNetWeightsError(UserError, RuntimeError):
     """ImageNet weights were asked for but cannot be obtained: ``problem`` says why, ``remedy`` how to provide them."""
 
     def __init__(self, arch: str, problem: str, remedy: str) -> None:

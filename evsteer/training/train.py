@@ -26,10 +26,12 @@ from omegaconf import DictConfig, OmegaConf
 from pytorch_lightning.loggers import MLFlowLogger
 
 from evsteer.data.prepare import prepare
+from evsteer.errors import UserError, reports_user_errors, user_errors_in_one_line
 from evsteer.metrics import steering_metrics
 from evsteer.models.resnet import ImageNetWeightsError, load_imagenet_state_dict
 from evsteer.paths import CONF_DIR
 from evsteer.probe import linear_probe
+from evsteer.schema import check_ranges
 from evsteer.training import tracking
 from evsteer.training.datamodule import SteeringDataModule
 from evsteer.training.module import SteeringRegressor
@@ -37,7 +39,7 @@ from evsteer.training.module import SteeringRegressor
 log = logging.getLogger(__name__)
 
 
-class ConfigError(ValueError):
+class ConfigError(UserError, ValueError):
     """A combination of config choices that cannot run; raised before any work starts."""
 
 
@@ -55,9 +57,6 @@ def check_config(cfg: DictConfig) -> None:
             f"model={cfg.model.name} needs inputs of at least {min_px} x {min_px} pixels, but "
             f"preparation.output_size is {size}: choose a larger preparation.output_size or another model"
         )
-    length = cfg.model.sequence_length
-    if length is not None and length < 1:
-        raise ConfigError(f"model.sequence_length must be a positive number of windows, got {length}")
     if cfg.ckpt_path is not None and not Path(cfg.ckpt_path).is_file():
         raise ConfigError(f"ckpt_path={cfg.ckpt_path}: no checkpoint file there")
 
@@ -205,10 +204,13 @@ def train(cfg: DictConfig) -> dict[str, float]:
 tracking.code_version()  # the commit of the code this process loaded
 
 
+@reports_user_errors
 @hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="train")
 def main(cfg: DictConfig) -> float:
     """Console entry point; returns the test RMSE (for Hydra sweepers that optimise)."""
-    return train(cfg).get("test/rmse_deg", float("nan"))
+    with user_errors_in_one_line():
+        check_ranges(cfg)
+        return train(cfg).get("test/rmse_deg", float("nan"))
 
 
 if __name__ == "__main__":

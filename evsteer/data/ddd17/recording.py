@@ -23,6 +23,7 @@ from evsteer.data.ddd17.caer import CHUNK_ROWS, EVENT_DTYPE
 from evsteer.data.ddd17.clock import ClockFit, ClockSegment, find_resets, robust_clock_fit
 from evsteer.data.ddd17.decode import DecodedGroup, Diagnostics, PacketDecoder
 from evsteer.data.ddd17.polarity import EventSink
+from evsteer.errors import UserError
 
 FIT_SAMPLES = 1024  # rows sampled over the recording for the clock fit ...
 FIT_RUN = 8  # ... in runs of this many consecutive rows
@@ -45,7 +46,7 @@ def _fresh_events(n: int) -> np.ndarray:
     return np.frombuffer(mmap.mmap(-1, size, flags=flags), EVENT_DTYPE)
 
 
-class RecordingError(ValueError):
+class RecordingError(UserError, ValueError):
     """A raw recording that cannot be read as asked; the message names the file and the problem."""
 
 
