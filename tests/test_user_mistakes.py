@@ -13,6 +13,7 @@ from hydra.errors import ConfigCompositionException
 from omegaconf import OmegaConf
 from prepare_helpers import compose_cfg, prepare_config, write_dataset
 
+from evsteer.cli.reproduce import main as reproduce_main
 from evsteer.data.manifest import ManifestError, read_manifest
 from evsteer.errors import UserError, one_line, user_errors_in_one_line
 from evsteer.schema import RangeError, check_ranges
@@ -253,3 +254,10 @@ def test_anything_else_keeps_hydras_report(tmp_path):
     assert done.stderr.startswith("Error executing job with overrides")
     assert "unexpected keyword argument 'bogus'" in done.stderr
     assert "Set the environment variable HYDRA_FULL_ERROR=1 for a complete stack trace." in done.stderr
+
+
+def test_evsteer_reproduce_names_an_unknown_option_in_one_line(capsys):
+    assert reproduce_main(["table1", "preset=huge"]) == 2
+    assert (
+        capsys.readouterr().err == "evsteer-reproduce: preset=huge: no such option; choose one of cpu, paper, smoke\n"
+    )

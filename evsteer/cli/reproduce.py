@@ -27,6 +27,7 @@ from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.errors import HydraException
 
 from evsteer.cli.table import build_table
+from evsteer.errors import one_line
 from evsteer.models.resnet import ImageNetWeightsError, load_imagenet_state_dict
 from evsteer.tables.estimate import estimate, format_duration
 from evsteer.tables.render import table_lines, title
@@ -145,7 +146,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         overrides = [seed_override(a.split("=", 1)[1]) if a.startswith("seeds=") else a for a in argv[1:]]
     except ValueError as exc:
-        print(f"evsteer-reproduce: {exc}", file=sys.stderr)
+        print(f"evsteer-reproduce: {one_line(exc)}", file=sys.stderr)
         return 2
     try:
         codes = [reproduce(t, overrides, command, force) for t in (tables if argv[0] == "all" else argv[:1])]
@@ -157,7 +158,7 @@ def main(argv: list[str] | None = None) -> int:
         )
         return 130
     except HydraException as exc:  # an override that composes no config: nothing was started
-        print(f"evsteer-reproduce: {exc}", file=sys.stderr)
+        print(f"evsteer-reproduce: {one_line(exc)}", file=sys.stderr)
         return 2
     return max(codes)
 
