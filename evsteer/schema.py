@@ -9,6 +9,7 @@ YAML gives them (``Number`` is int or float), so that config hashes and logged p
 
 from __future__ import annotations
 
+import operator
 from collections.abc import Sequence
 from dataclasses import dataclass, field, fields, is_dataclass
 from typing import Any, List, Optional, Union  # noqa: UP035 - OmegaConf reads these annotations
@@ -189,36 +190,37 @@ def _shown(choice: str | None) -> str:
     return "null" if choice is None else choice
 
 
+LIMITS = {"gt": (operator.gt, ">"), "ge": (operator.ge, ">="), "le": (operator.le, "<="), "lt": (operator.lt, "<")}
+
+
 def _violation(value: Any, limits: dict, index: int | None = None) -> str | None:
     """What is wrong with ``value`` against the field's ``limits`` (item ``index`` of a list), or None."""
     if "choices" in limits:
         return None if value in limits["choices"] else f"must be one of {', '.join(map(_shown, limits['choices']))}"
-    if value is None:
-        return None
-    tests = {"gt": float.__gt__, "ge": float.__ge__, "le": float.__le__, "lt": float.__lt__}
-    signs = {"gt": ">", "ge": ">=", "le": "<=", "lt": "<"}
-    for name, test in tests.items():
+    for name, (holds, sign) in LIMITS.items():
         bound = limits.get(name)
         if isinstance(bound, Sequence):
             bound = bound[index] if index is not None and index < len(bound) else None
-        if bound is not None and not test(float(value), float(bound)):
-            return f"must be {signs[name]} {bound:g}"
+        if value is not None and bound is not None and not holds(value, bound):
+            return f"must be {sign} {bound:g}"
     return None
+
+
+def _problem(value: Any, limits: dict) -> str | None:
+    """What is wrong with a value, or with the first wrong item of a list, or None."""
+    if not isinstance(value, ListConfig):
+        problem = _violation(value, limits)
+        return problem and f"it {problem}"
+    if "length" in limits and len(value) != limits["length"]:
+        return f"it must have {limits['length']} items"
+    return next((f"item {i} {p}" for i, item in enumerate(value) if (p := _violation(item, limits, i))), None)
 
 
 def _check_field(node: DictConfig, name: str, limits: dict, key: str) -> None:
     if OmegaConf.is_interpolation(node, name) or OmegaConf.is_missing(node, name):
         return  # checked where it points to; a missing value is OmegaConf's own error
     value = node[name]
-    if isinstance(value, ListConfig):
-        items = list(value)
-        if "length" in limits and len(items) != limits["length"]:
-            raise RangeError(f"{key}={items} is invalid: it must have {limits['length']} items")
-        problems = [(i, _violation(item, limits, i)) for i, item in enumerate(items)]
-        problem = next((f"item {i} {p}" for i, p in problems if p), None)
-    else:
-        problem = _violation(value, limits)
-        problem = problem and f"it {problem}"
+    problem = _problem(value, limits)
     if problem:
         shown = list(value) if isinstance(value, ListConfig) else value
         raise RangeError(f"{key}={shown} is invalid: {problem}")
