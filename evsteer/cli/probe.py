@@ -15,13 +15,13 @@ from omegaconf import DictConfig
 
 from evsteer.data.prepare import prepare
 from evsteer.errors import reports_user_errors, user_errors_in_one_line
-from evsteer.paths import CONF_DIR
+from evsteer.paths import CONF_SOURCE
 from evsteer.probe import linear_probe
 from evsteer.schema import check_ranges
 
 
 @reports_user_errors
-@hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="train")
+@hydra.main(version_base="1.3", config_path=CONF_SOURCE, config_name="train")
 def main(cfg: DictConfig) -> None:
     with user_errors_in_one_line():
         check_ranges(cfg)

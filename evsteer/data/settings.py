@@ -16,7 +16,7 @@ from evsteer.data.split import SampleFilter
 from evsteer.errors import UserError
 from evsteer.schema import COMPRESSIONS
 
-CACHE_VERSION = 1
+CACHE_VERSION = 2  # 2: caches are sealed (cache.INTEGRITY_ATTR); unsealed ones of version 1 keep their own keys
 
 
 class PreparationError(UserError, ValueError):

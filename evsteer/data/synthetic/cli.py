@@ -10,7 +10,7 @@ from omegaconf import DictConfig
 
 from evsteer.data.synthetic.dataset import SyntheticDataset
 from evsteer.errors import UserError, reports_user_errors, user_errors_in_one_line
-from evsteer.paths import CONF_DIR
+from evsteer.paths import CONF_SOURCE
 from evsteer.schema import check_ranges
 
 
@@ -27,7 +27,7 @@ def synthesize(cfg: DictConfig) -> Path:
 
 
 @reports_user_errors
-@hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="synth")
+@hydra.main(version_base="1.3", config_path=CONF_SOURCE, config_name="synth")
 def main(cfg: DictConfig) -> None:
     with user_errors_in_one_line():
         check_ranges(cfg)
