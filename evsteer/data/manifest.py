@@ -161,7 +161,7 @@ class ManifestDataset:
         listed in a manifest are as long as they are, so it is accepted and unused here. ``rotate180`` is read for
         the entries whose ``rotate180`` column is empty or absent."""
         if not isinstance(rotate180, bool):
-            raise ValueError(f"dataset.rotate180 must be true or false, got {rotate180!r}")
+            raise ManifestError(f"dataset.rotate180 must be true or false, got {rotate180!r}")
         self.name, self.manifest, self.root = name, Path(manifest), None if root is None else Path(root)
         self.rotate180 = rotate180
 
