@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from prepare_helpers import FRAME_PERIOD_US, HOST_ZERO, compose_cfg, prepare_config, steering_at, write_dataset
 
-from evsteer.data.prepare import PreparationError
 from evsteer.data.representations import EventCounts, Grayscale, GrayscaleDiff
+from evsteer.errors import UserError
 
 
 @pytest.fixture(scope="module")
@@ -194,12 +194,12 @@ def test_log_event_scaling_and_mirror_fit_symmetric_labels(dataset, events_data)
     "override, message",
     [
         ("preparation.event_scaling=sqrt", "event_scaling must be one of linear, log"),
-        ("preparation.augment.mirror=1.5", "augment.mirror must be a probability"),
+        ("preparation.augment.mirror=1.5", r"preparation.augment.mirror=1.5 is invalid: it must be <= 1"),
     ],
 )
 def test_bad_scaling_or_mirror_is_named(dataset, override, message):
     manifest, cache = dataset
-    with pytest.raises(PreparationError, match=message):
+    with pytest.raises(UserError, match=message):
         prepare_config(compose_cfg(manifest, cache, override))
 
 
@@ -215,5 +215,5 @@ def test_guard_band_keeps_labels_inside_their_own_sequence(dataset, events_data)
             assert np.all(label_phase >= 4000)
         else:
             assert np.all(label_phase < 4000)
-    with pytest.raises(Exception, match="guard_s must be >= 0"):
+    with pytest.raises(UserError, match="preparation.split.guard_s=-1 is invalid: it must be >= 0"):
         prepare_config(compose_cfg(manifest, cache, "preparation.split.guard_s=-1"))

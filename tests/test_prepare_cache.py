@@ -15,6 +15,7 @@ import evsteer.data.representations.event_counts as event_counts
 from evsteer.data.ddd17 import Recording, RecordingError
 from evsteer.data.manifest import ManifestEntry, ManifestError, write_manifest
 from evsteer.data.prepare import PreparationError
+from evsteer.errors import UserError
 
 
 @pytest.fixture
@@ -168,5 +169,5 @@ def test_cache_compressions_give_the_same_samples(dataset, compression):
 
 def test_unknown_compression_is_named(dataset):
     manifest, cache = dataset
-    with pytest.raises(PreparationError, match="preparation.compression must be one of blosc_lz4, .*got 'zip'"):
+    with pytest.raises(UserError, match="preparation.compression=zip is invalid: it must be one of blosc_lz4, lzf"):
         prepare_config(compose_cfg(manifest, cache, "preparation.compression=zip"))

@@ -1,4 +1,5 @@
-"""Validate the ``preparation`` config node and split it into what decides a cache file and what is applied on it."""
+"""Check the ``preparation`` config node against its schema, and split it into what decides a cache file and what
+is applied on it."""
 
 from __future__ import annotations
 
@@ -9,12 +10,13 @@ from pathlib import Path
 import h5py
 import hdf5plugin
 import numpy as np
+from omegaconf import OmegaConf
 
 from evsteer.common import SENSOR_HEIGHT, SENSOR_WIDTH, stable_hash
 from evsteer.data.frames import crop
 from evsteer.data.split import SampleFilter
 from evsteer.errors import UserError
-from evsteer.schema import COMPRESSIONS
+from evsteer.schema import PreparationSchema, check_ranges
 
 CACHE_VERSION = 2  # 2: caches are sealed (cache.INTEGRITY_ATTR); unsealed ones of version 1 keep their own keys
 
@@ -37,10 +39,11 @@ def one_of(value: object, choices: tuple[str, ...], what: str) -> str:
     return str(value)
 
 
-def _probability(value: object, what: str) -> float:
-    if value is None or not 0.0 <= float(value) <= 1.0:
-        raise PreparationError(f"{what} must be a probability in [0, 1], got {value}")
-    return float(value)
+def checked(prep: Mapping) -> Mapping:
+    """``prep`` checked against the preparation schema (``evsteer.schema``: the types and ranges of its keys, written
+    there once), for callers that pass a plain mapping rather than a composed config."""
+    check_ranges(OmegaConf.merge(OmegaConf.structured(PreparationSchema), prep), "preparation.")
+    return prep
 
 
 @dataclass(frozen=True)
@@ -110,12 +113,6 @@ class Protocol:
     mirror: float = 0.0  # probability that a training sample is served left-right mirrored
 
 
-def _guard_us(value: object) -> int:
-    if value is None or float(value) < 0:
-        raise PreparationError(f"preparation.split.guard_s must be >= 0 seconds, got {value}")
-    return int(round(float(value) * 1e6))
-
-
 def _filter(node: Mapping) -> SampleFilter:
     return SampleFilter(
         node.get("min_speed_kmh"), node.get("small_angle_deg"), float(node.get("small_angle_keep", 1.0))
@@ -124,6 +121,7 @@ def _filter(node: Mapping) -> SampleFilter:
 
 def recording_spec(prep: Mapping, cache_kind: str, window_us: int) -> RecordingSpec:
     """The cache settings of the ``preparation`` node for a representation's cache kind and window length."""
+    prep = checked(prep)
     if (prep["label_offset_us"] is None) == (prep["label_offset_windows"] is None):
         raise PreparationError("set exactly one of preparation.label_offset_us and preparation.label_offset_windows")
     offset = prep["label_offset_us"]
@@ -147,24 +145,24 @@ def recording_spec(prep: Mapping, cache_kind: str, window_us: int) -> RecordingS
         label_offset_us=offset,
         steering_signal=str(prep["signals"]["steering"]),
         speed_signal=str(prep["signals"]["speed"]),
-        read_span_us=int(positive(prep["read_span_s"], "preparation.read_span_s") * 1e6),
-        chunk_windows=int(positive(prep["chunk_windows"], "preparation.chunk_windows")),
-        compression=one_of(str(prep["compression"]).lower(), COMPRESSIONS, "preparation.compression"),
+        read_span_us=int(float(prep["read_span_s"]) * 1e6),
+        chunk_windows=int(prep["chunk_windows"]),
+        compression=str(prep["compression"]),
         compression_level=prep.get("compression_level"),
     )
 
 
 def protocol(prep: Mapping) -> Protocol:
     """The split, filter, normalisation and augmentation choices of the ``preparation`` node."""
-    split = prep["split"]
+    split = checked(prep)["split"]
     return Protocol(
-        train_us=int(positive(split["train_s"], "preparation.split.train_s") * 1e6),
-        test_us=int(positive(split["test_s"], "preparation.split.test_s") * 1e6),
-        guard_us=_guard_us(split["guard_s"]),
+        train_us=int(float(split["train_s"]) * 1e6),
+        test_us=int(float(split["test_s"]) * 1e6),
+        guard_us=int(round(float(split["guard_s"]) * 1e6)),
         val_fraction=float(split["val_fraction"]),
         train_filter=_filter(prep["filters"]["train"]),
         eval_filter=_filter(prep["filters"]["eval"]),
-        trim_sigma=positive(prep["trim_sigma"], "preparation.trim_sigma"),
+        trim_sigma=float(prep["trim_sigma"]),
         seed=int(prep["seed"]),
-        mirror=_probability(prep["augment"]["mirror"], "preparation.augment.mirror"),
+        mirror=float(prep["augment"]["mirror"]),
     )
