@@ -16,6 +16,8 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
+from evsteer import schema
+
 # The top-level conf/ folder ships as this package (pyproject.toml's package-dir); experiments/ ships as
 # evsteer.experiments, which conf/train.yaml's hydra.searchpath names.
 CONF_PACKAGE = "evsteer.conf"
@@ -72,6 +74,7 @@ RESULTS_DIR = PROJECT_ROOT / "results"
 CHECKOUT = source_checkout(Path(__file__).resolve().parent)
 CONF_DIR = config_dir(CHECKOUT)
 
+schema.register()  # the config groups' schemas, which the option files name in their defaults lists
 if not OmegaConf.has_resolver("project_root"):
     OmegaConf.register_new_resolver("project_root", lambda: str(PROJECT_ROOT))
 if not OmegaConf.has_resolver("basename"):
