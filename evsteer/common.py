@@ -3,12 +3,16 @@ stable hashes. It imports nothing else of the package, so any module may use it.
 
 from __future__ import annotations
 
+import ctypes
 import hashlib
 import json
 import multiprocessing
 import os
 import secrets
+import signal
 import sys
+import threading
+import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from contextlib import contextmanager
@@ -20,6 +24,8 @@ from tqdm import tqdm
 SENSOR_HEIGHT = 260  # DAVIS346: pixel rows ...
 SENSOR_WIDTH = 346  # ... and columns, for APS frames and DVS events alike
 LOG_BAR_INTERVAL_S = 30.0  # tqdm's mininterval where stderr is no terminal (a log file): a bar line at most this often
+PR_SET_PDEATHSIG = 1  # prctl option (linux/prctl.h): the signal this process gets when its parent thread exits
+PARENT_POLL_S = 1.0  # where there is no prctl: how often a worker looks whether its parent is still there
 
 Job = TypeVar("Job")
 Result = TypeVar("Result")
@@ -38,13 +44,48 @@ def resolve_n_jobs(value: int | str, what: str = "n_jobs") -> int:
     return n
 
 
+def _parent_death_signal() -> Callable[[], bool]:
+    """A function that asks the kernel to SIGKILL the calling process when its parent thread exits (Linux's
+    ``prctl(PR_SET_PDEATHSIG)``) and returns whether it could; elsewhere one that does nothing and returns False."""
+    try:
+        prctl = ctypes.CDLL(None, use_errno=True).prctl
+    except (AttributeError, OSError):  # no prctl: not Linux
+        return lambda: False
+    return lambda: prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0) == 0
+
+
+# Looked up once, at import, so that a child between fork and exec (a ``preexec_fn``) only calls it.
+set_parent_death_signal = _parent_death_signal()
+
+
+def die_with_parent(parent_pid: int, watch: bool = True) -> None:
+    """Make this process die when ``parent_pid``, its parent, does, even by SIGKILL (which lets no parent clean up).
+
+    On Linux the kernel kills it; a parent that died before the signal was set is caught by the check that follows
+    (the process has then been reparented). Elsewhere, with ``watch``, a daemon thread polls the parent's pid."""
+    if set_parent_death_signal():
+        if os.getppid() != parent_pid:
+            os._exit(1)
+        return
+    if not watch:
+        return
+
+    def poll_parent() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(PARENT_POLL_S)
+        os._exit(1)
+
+    threading.Thread(target=poll_parent, name="die-with-parent", daemon=True).start()
+
+
 def parallel_map(
     fn: Callable[[Job], Result], jobs: Sequence[Job], n_jobs: int | str = 1, desc: str = "", unit: str = "job"
 ) -> list[Result]:
     """``[fn(job) for job in jobs]`` in up to ``n_jobs`` spawned processes (-1: all cores), with a progress bar.
 
-    Spawned, not forked, so that no HDF5 handle or thread state of the caller is shared with a worker. The results
-    come in the order of ``jobs``; the first failure cancels the jobs not yet started and is raised.
+    Spawned, not forked, so that no HDF5 handle or thread state of the caller is shared with a worker. The workers
+    die with this process, even if it is killed, so none goes on writing unowned. The results come in the order of
+    ``jobs``; the first failure cancels the jobs not yet started and is raised.
     """
     n_jobs = min(resolve_n_jobs(n_jobs), max(len(jobs), 1))
     interval = 0.1 if sys.stderr.isatty() else LOG_BAR_INTERVAL_S  # 0.1: tqdm's default
@@ -55,7 +96,14 @@ def parallel_map(
                 results.append(fn(job))
                 bar.update()
             return results
-        pool = ProcessPoolExecutor(n_jobs, mp_context=multiprocessing.get_context("spawn"))
+        # The parent-death signal fires when the thread that started a worker exits: the pool starts its spawned
+        # workers in submit(), in this thread, which waits below until they are done.
+        pool = ProcessPoolExecutor(
+            n_jobs,
+            mp_context=multiprocessing.get_context("spawn"),
+            initializer=die_with_parent,
+            initargs=(os.getpid(),),
+        )
         try:
             futures = [pool.submit(fn, job) for job in jobs]
             for future in as_completed(futures):

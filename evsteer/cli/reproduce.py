@@ -15,6 +15,7 @@ comparison) unless ``--force`` is given (anywhere on the command line; it is not
 from __future__ import annotations
 
 import datetime as dt
+import functools
 import os
 import shlex
 import signal
@@ -27,6 +28,7 @@ from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.errors import HydraException
 
 from evsteer.cli.table import build_table
+from evsteer.common import die_with_parent
 from evsteer.models.resnet import ImageNetWeightsError, load_imagenet_state_dict
 from evsteer.tables.estimate import estimate, format_duration
 from evsteer.tables.render import table_lines, title
@@ -54,12 +56,16 @@ class Interrupted(Exception):
 
 def run_child(command: list[str], env: dict[str, str]) -> int:
     """Run ``command`` and return its exit code; if this process is interrupted meanwhile (Ctrl-C or SIGTERM) the
-    child is stopped too before the interruption propagates, so no training is left running unowned."""
+    child is stopped too before the interruption propagates, and if it is killed (SIGKILL: nothing runs here) the
+    kernel kills the child, so no training is left running unowned (the child's own pool workers die with it)."""
 
     def stop(signum, frame):
         raise Interrupted(signal.Signals(signum).name)
 
-    child = subprocess.Popen(command, env=env)
+    # The parent-death signal is set between fork and exec (Popen has no other way to set it) and fires when the
+    # thread that started the child exits: run_child is called from the main thread (signal.signal below needs it),
+    # which lives as long as this process.
+    child = subprocess.Popen(command, env=env, preexec_fn=functools.partial(die_with_parent, os.getpid(), watch=False))
     previous = signal.signal(signal.SIGTERM, stop)
     try:
         return child.wait()
