@@ -112,7 +112,7 @@ def test_same_config_and_seed_give_the_same_test_metrics(tmp_path, data_dir):
 
 def test_resume_from_a_checkpoint_continues_the_same_run(tmp_path, data_dir):
     straight = in_process(tmp_path, data_dir, "straight", "trainer.max_epochs=2")
-    in_process(tmp_path, data_dir, "first", "trainer.max_epochs=1")
+    in_process(tmp_path, data_dir, "first", "trainer.max_epochs=1", "callbacks.slim_checkpoints.keep_last=true")
     resumed = in_process(
         tmp_path, data_dir, "resumed", "trainer.max_epochs=2", f"ckpt_path={tmp_path}/first/checkpoints/last.ckpt"
     )

@@ -1,4 +1,5 @@
-# Best checkpoint on validation (never on test), early stopping, and a last checkpoint to resume from.
+# Best checkpoint on validation (never on test), early stopping, and a last checkpoint to resume from, with the
+# optimiser state while the run trains; once it has finished, slim_checkpoints keeps the best one weights-only.
 model_checkpoint:
   _target_: pytorch_lightning.callbacks.ModelCheckpoint
   dirpath: ${paths.output_dir}/checkpoints
@@ -16,3 +17,6 @@ early_stopping:
   patience: 10
 channels_last_evaluation:     # validation, test and predict in channels-last memory: 20-40% faster on the CPU
   _target_: evsteer.training.module.ChannelsLastEvaluation
+slim_checkpoints:             # when the fit ends: the best checkpoint weights-only, the last one removed
+  _target_: evsteer.training.checkpoints.SlimCheckpoints
+  keep_last: false            # true: keep last.ckpt (with the optimiser state) to train on later

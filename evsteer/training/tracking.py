@@ -38,6 +38,7 @@ BOOKKEEPING_KEYS = (
     "callbacks.model_checkpoint.dirpath",
     "callbacks.model_checkpoint.verbose",
     "callbacks.channels_last_evaluation",
+    "callbacks.slim_checkpoints",
     "preparation.cache_dir",
     "preparation.n_jobs",
     "preparation.read_span_s",
