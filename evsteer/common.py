@@ -9,11 +9,12 @@ import json
 import multiprocessing
 import os
 import secrets
+import shutil
 import signal
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from contextlib import contextmanager
 from pathlib import Path
@@ -26,6 +27,7 @@ SENSOR_WIDTH = 346  # ... and columns, for APS frames and DVS events alike
 LOG_BAR_INTERVAL_S = 30.0  # tqdm's mininterval where stderr is no terminal (a log file): a bar line at most this often
 PR_SET_PDEATHSIG = 1  # prctl option (linux/prctl.h): the signal this process gets when its parent thread exits
 PARENT_POLL_S = 1.0  # where there is no prctl: how often a worker looks whether its parent is still there
+NO_SPACE_CHECK = "EVSTEER_NO_SPACE_CHECK"  # =1: start even where the disk seems to lack the bytes a job will write
 
 Job = TypeVar("Job")
 Result = TypeVar("Result")
@@ -42,6 +44,44 @@ def resolve_n_jobs(value: int | str, what: str = "n_jobs") -> int:
     if n < 1:
         raise ValueError(f"{what} must be >= 1, or -1 for all cores, got {value!r}")
     return n
+
+
+class DiskSpaceError(OSError):
+    """A job would write more than its folder's file system has free; raised before it starts."""
+
+
+def format_bytes(n: float) -> str:
+    """``850 MB``, ``1.2 GB`` (decimal units, as ``df -H``)."""
+    return f"{n / 1e9:.1f} GB" if n >= 1e9 else f"{n / 1e6:.0f} MB"
+
+
+def _existing(folder: Path) -> Path:
+    """``folder``, or its nearest ancestor that exists (the file system it will be on)."""
+    folder = folder.absolute()
+    while not folder.exists():
+        folder = folder.parent
+    return folder
+
+
+def check_free_space(needs: Mapping[str | os.PathLike, int], what: str, override: str = f"{NO_SPACE_CHECK}=1") -> None:
+    """Raise ``DiskSpaceError`` (one line: the need, the free space, the folders, the way out) when the bytes that
+    ``what`` will write into the folders of ``needs`` (folder -> bytes) exceed what their file system has free (the
+    folders on one file system are summed), unless ``EVSTEER_NO_SPACE_CHECK=1``."""
+    if os.environ.get(NO_SPACE_CHECK) == "1":
+        return
+    devices: dict[int, list[tuple[Path, int]]] = {}
+    for folder, needed in needs.items():
+        if needed > 0:
+            devices.setdefault(_existing(Path(folder)).stat().st_dev, []).append((Path(folder), needed))
+    for items in devices.values():
+        needed, free = sum(n for _, n in items), shutil.disk_usage(_existing(items[0][0])).free
+        if free < needed:
+            where = " and ".join(str(folder) for folder, _ in items)
+            raise DiskSpaceError(
+                f"{what} needs about {format_bytes(needed)} in {where}, which has {format_bytes(free)} free: free "
+                f"some space (evsteer-clean --dry-run lists what can be regenerated), write elsewhere, or use "
+                f"{override} to start anyway"
+            )
 
 
 def _parent_death_signal() -> Callable[[], bool]:

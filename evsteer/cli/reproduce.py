@@ -9,7 +9,9 @@ Every override goes to ``evsteer-train table=TABLE ...`` unchanged. Cells that a
 the same resolved config are not trained again, so an interrupted table resumes where it stopped. It prints an
 estimate before the sweep, and the table, the files written and the time taken after it. A table never replaces
 one already there with more seeds or more finished cells (it goes into results/local/ beside it, with a
-comparison) unless ``--force`` is given (anywhere on the command line; it is not passed to Hydra).
+comparison) unless ``--force`` is given (anywhere on the command line; it is not passed to Hydra). It does not start
+where the disk lacks the bytes the sweep will write (checkpoints, sample caches, synthetic recordings still to make),
+unless ``--no-space-check`` is given.
 """
 
 from __future__ import annotations
@@ -26,15 +28,25 @@ from pathlib import Path
 
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.errors import HydraException
+from hydra.utils import get_class, instantiate
+from omegaconf import DictConfig
 
 from evsteer.cli.table import build_table
-from evsteer.common import die_with_parent
+from evsteer.common import NO_SPACE_CHECK, DiskSpaceError, check_free_space, die_with_parent
+from evsteer.data.synthetic import SyntheticDataset
 from evsteer.models.resnet import ImageNetWeightsError, load_imagenet_state_dict
-from evsteer.tables.estimate import estimate, format_duration
+from evsteer.tables.estimate import Estimate, estimate, format_duration, sweep_jobs
 from evsteer.tables.render import table_lines, title
-from evsteer.tables.spec import compose_train, table_names
+from evsteer.tables.spec import compose_job, compose_train, table_names
 
 FORCE = "--force"
+NO_SPACE_CHECK_FLAG = "--no-space-check"
+# While a run trains it holds a best and a last checkpoint, each its weights and Adam's two moments of them; once
+# it has finished, the best one weights-only (evsteer.training.checkpoints).
+CHECKPOINTS_WHILE_TRAINING = 6
+# Sample-cache bytes per second of recording: the largest in data/cache (24.3 MB for a 120-s day_sun recording,
+# 50 ms frames of preparation cpu); one cache per recording and distinct modality and preparation.
+CACHE_BYTES_PER_S = 0.21e6
 
 
 def seed_override(value: str) -> str:
@@ -90,6 +102,52 @@ def store_and_results(table: str, overrides: list[str]) -> tuple[str, Path, Path
     return cfg.logger.tracking_uri, Path(cfg.paths.results_dir), Path(cfg.paths.root_dir)
 
 
+def weights_bytes(cfg: DictConfig) -> int:
+    """Bytes of the network's weights (a weights-only checkpoint), for two input channels at the prepared size."""
+    net = instantiate(cfg.model.net, _partial_=True)(input_shape=(2, *cfg.preparation.output_size))
+    return sum(t.numel() * t.element_size() for t in net.state_dict().values())
+
+
+def synthetic_bytes(cfgs: list[DictConfig]) -> dict[str, int]:
+    """Folder -> bytes of the synthetic recordings the jobs still need made and of their sample caches (as if none
+    were there yet); nothing for other datasets, whose size is not known before they are read."""
+    needs: dict[str, int] = {}
+    recordings, caches = set(), set()
+    for cfg in cfgs:
+        if not issubclass(get_class(cfg.dataset._target_), SyntheticDataset):
+            continue
+        dataset = instantiate(cfg.dataset)
+        subsets = None if cfg.subset.name == "all" else [cfg.subset.name]
+        if (dataset.root, cfg.subset.name) not in recordings:
+            recordings.add((dataset.root, cfg.subset.name))
+            needs[str(dataset.root)] = needs.get(str(dataset.root), 0) + dataset.estimated_bytes(
+                dataset.missing(subsets)
+            )
+        if (dataset.root, cfg.subset.name, str(cfg.modality), str(cfg.preparation)) not in caches:
+            caches.add((dataset.root, cfg.subset.name, str(cfg.modality), str(cfg.preparation)))
+            seconds = sum(job.seconds for job in dataset.plan(subsets))
+            folder = str(cfg.preparation.cache_dir)
+            needs[folder] = needs.get(folder, 0) + int(seconds * CACHE_BYTES_PER_S)
+    return needs
+
+
+def sweep_needs(args: list[str], guess: Estimate, sweep_dir: Path) -> dict[str, int]:
+    """Folder -> about how many bytes the sweep ``evsteer-train ARGS`` writes there: the kept checkpoints of the runs
+    to train (twice with ``logger.log_model``), the checkpoints of the largest while it trains, and for synthetic
+    data the recordings still to make and the sample caches."""
+    if not guess.to_train:
+        return {}
+    cfgs = [compose_job(job) for job in sweep_jobs(args)]
+    weights = {}
+    for cfg in cfgs:
+        if cfg.model.name not in weights:
+            weights[cfg.model.name] = weights_bytes(cfg)
+    copies = 2 if cfgs[0].logger.log_model else 1
+    kept = sum(n * weights[model] * copies for (model, _), n in guess.to_train.items())
+    largest = max(weights[model] for model, _ in guess.to_train)
+    return {str(sweep_dir): kept + (CHECKPOINTS_WHILE_TRAINING - 1) * largest, **synthetic_bytes(cfgs)}
+
+
 def weights_warnings(fallback_weights: dict[str, str | None]) -> list[str]:
     """One line per ResNet whose ImageNet weights the sweep's fallback jobs lack (``Estimate.fallback_weights``),
     printed once before the sweep (each affected run says it again)."""
@@ -116,6 +174,7 @@ def reproduce(table: str, overrides: list[str], command: str, force: bool) -> in
     ]
     guess = estimate(uri, args)
     print(f"evsteer-reproduce: {table} estimate: {guess.describe()}", flush=True)
+    check_free_space(sweep_needs(args, guess, root / "multirun"), f"the sweep of {table}", NO_SPACE_CHECK_FLAG)
     for line in weights_warnings(guess.fallback_weights):
         print(line, file=sys.stderr, flush=True)
     print(f"evsteer-reproduce: sweep {sweep_id}: evsteer-train {shlex.join(args)}", flush=True)
@@ -142,7 +201,9 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     command = "evsteer-reproduce " + shlex.join(argv)
     force = FORCE in argv
-    argv = [a for a in argv if a != FORCE]
+    if NO_SPACE_CHECK_FLAG in argv:  # the training child's generation too
+        os.environ[NO_SPACE_CHECK] = "1"
+    argv = [a for a in argv if a not in (FORCE, NO_SPACE_CHECK_FLAG)]
     tables = table_names()
     if not argv or argv[0] not in tables + ("all",):
         print(__doc__.strip(), file=sys.stderr)
@@ -165,6 +226,9 @@ def main(argv: list[str] | None = None) -> int:
     except HydraException as exc:  # an override that composes no config: nothing was started
         print(f"evsteer-reproduce: {exc}", file=sys.stderr)
         return 2
+    except DiskSpaceError as exc:  # nothing was started
+        print(f"evsteer-reproduce: {exc}", file=sys.stderr)
+        return 1
     return max(codes)
 
 

@@ -8,6 +8,7 @@ import hydra
 from hydra.utils import get_class, instantiate
 from omegaconf import DictConfig
 
+from evsteer.common import DiskSpaceError
 from evsteer.data.synthetic.dataset import SyntheticDataset
 from evsteer.paths import CONF_DIR
 
@@ -20,7 +21,10 @@ def synthesize(cfg: DictConfig) -> Path:
             f"evsteer-synth makes synthetic datasets; dataset={cfg.dataset.name} is not one (_target_: {target})"
         )
     dataset = instantiate(cfg.dataset)
-    return dataset.generate(force=bool(cfg.force), preview=bool(cfg.preview))
+    try:
+        return dataset.generate(force=bool(cfg.force), preview=bool(cfg.preview))
+    except DiskSpaceError as exc:  # nothing was written: one line, no traceback
+        raise SystemExit(f"evsteer-synth: {exc}") from None
 
 
 @hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="synth")

@@ -20,7 +20,7 @@ from typing import ClassVar
 
 from omegaconf import DictConfig, OmegaConf
 
-from evsteer.common import leftover_temporaries, parallel_map, resolve_n_jobs, stable_hash
+from evsteer.common import check_free_space, leftover_temporaries, parallel_map, resolve_n_jobs, stable_hash
 from evsteer.data.manifest import (
     SUBSETS,
     ManifestDataset,
@@ -31,6 +31,11 @@ from evsteer.data.manifest import (
 )
 from evsteer.data.synthetic.config import GENERATOR_VERSION, Condition, Size, validate_condition, validate_size
 from evsteer.data.synthetic.recording import generate_recording, recording_name
+
+# Bytes a recording takes per second of driving, per subset: the largest rate among the default size's seven 120-s
+# recordings and the smoke size's 6-s one of each subset at generator version 4 (the night's events and lamps make
+# the most). A subset of another name is taken at the largest. The disk check before generation uses them.
+RECORDING_BYTES_PER_S = {"day": 8.7e6, "day_sun": 8.6e6, "evening": 7.8e6, "night": 12.9e6}
 
 
 @dataclass(frozen=True)
@@ -129,21 +134,41 @@ class SyntheticDataset(ManifestDataset):
         valid = {e.file.resolve() for e in self._valid_entries()}
         return all((self.root / j.file).resolve() in valid for j in self.plan(subsets))
 
+    def estimated_bytes(self, jobs: Sequence[Job]) -> int:
+        """About how many bytes the recordings of ``jobs`` take (``RECORDING_BYTES_PER_S``)."""
+        largest = max(RECORDING_BYTES_PER_S.values())
+        return int(sum(j.seconds * RECORDING_BYTES_PER_S.get(j.subset, largest) for j in jobs))
+
+    def missing(self, subsets: Sequence[str] | None = None, force: bool = False) -> list[Job]:
+        """The planned recordings of ``subsets`` (default: all) that are to be made: missing or made with another
+        config (``force``: all)."""
+        done = set() if force else {e.file.name for e in self._valid_entries()}
+        return [j for j in self.plan(subsets) if j.file not in done]
+
+    def check_space(self, todo: Sequence[Job]) -> None:
+        """Refuse to make ``todo`` where ``root``'s disk lacks their estimated bytes (those they replace count as
+        free)."""
+        replaced = sum((self.root / j.file).stat().st_size for j in todo if (self.root / j.file).is_file())
+        what = f"generating {len(todo)} recording(s) of {self.name}/{self.size}"
+        check_free_space({self.root: self.estimated_bytes(todo) - replaced}, what)
+
     def generate(self, subsets: Sequence[str] | None = None, *, force: bool = False, preview: bool = False) -> Path:
         """The manifest's path, after making the recordings of ``subsets`` (default: all) that are missing or were
         made with another config (``force``: all of them again). The manifest lists only valid recordings at any
-        time, the others' too. ``preview`` also writes ``<recording>.png`` where missing."""
+        time, the others' too. ``preview`` also writes ``<recording>.png`` where missing. Nothing starts where the
+        disk lacks the space the recordings need (``DiskSpaceError``)."""
         jobs = self.plan(subsets)
         n_jobs = resolve_n_jobs(self.n_jobs, "dataset.n_jobs")
         valid = self._valid_entries()
-        done = set() if force else {e.file.name for e in valid}
-        todo = [j for j in jobs if j.file not in done]
+        todo = self.missing(subsets, force)
+        done = {j.file for j in jobs} - {j.file for j in todo}
         if preview:
             for job in jobs:
                 if job.file in done and not (self.root / job.file).with_suffix(".png").is_file():
                     _make_preview(self.root / job.file)
         if not todo:
             return self.manifest
+        self.check_space(todo)
         self.root.mkdir(parents=True, exist_ok=True)
         for leftover in leftover_temporaries(self.root):
             leftover.unlink(missing_ok=True)
