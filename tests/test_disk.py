@@ -3,9 +3,11 @@ the space they need, and evsteer-clean removes what can be regenerated."""
 
 from __future__ import annotations
 
+import os
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -130,3 +132,103 @@ def test_a_sweep_refuses_to_start_without_the_space(tmp_path, little_space, monk
     assert line.endswith("or use --no-space-check to start anyway")
     reproduce.main([*argv, "--no-space-check"])
     assert len(started) == 1 and started[0][NO_SPACE_CHECK] == "1"  # the child's generation is not refused either
+
+
+def write(path: Path, size: int = 1000, age_s: float = 3600.0) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(b"x" * size)
+    stamp = time.time() - age_s
+    os.utime(path, (stamp, stamp))
+    return path
+
+
+def dead_pid() -> int:
+    child = subprocess.Popen(["true"])
+    child.wait()
+    return child.pid
+
+
+@pytest.fixture
+def workspace(tmp_path) -> Path:
+    """A workspace with one of each thing evsteer-clean tells apart."""
+    ws = tmp_path / "ws"
+    finished = ws / "outputs/train/2026-01-01/10-00-00"
+    write(finished / ".hydra/config.yaml"), write(finished / "test_predictions.csv")
+    write(finished / "checkpoints/best-epoch003.ckpt", 50_000)
+    resumable = ws / "outputs/train/2026-01-01/11-00-00"
+    write(resumable / ".hydra/config.yaml"), write(resumable / "checkpoints/last.ckpt", 70_000)
+    running = ws / "outputs/train/2026-01-01/12-00-00"
+    write(running / ".hydra/config.yaml", age_s=5), write(running / "train.log", age_s=5)
+    sweep = ws / "multirun/table1/table1-20260101T000000"
+    write(sweep / "multirun.yaml")
+    for job in ("0", "1"):
+        write(sweep / job / ".hydra/config.yaml"), write(sweep / job / "test_predictions.csv")
+    cache = ws / "data/cache/samples"
+    write(cache / "rec1490000000-0a94e2f8cefafe68.h5", 30_000)
+    write(cache / f".rec1490000000-1.{dead_pid()}-0123abcd.tmp.h5", 20_000)
+    write(cache / f".rec1490000000-2.{os.getpid()}-0123abcd.tmp.h5", 20_000)  # its writer lives: this process
+    tiny_dataset(ws / "data/synthetic/tiny").generate()
+    real = ws / "data/ddd17"
+    write(real / "rec1487417411.hdf5", 10_000)
+    (real / "manifest.csv").write_text("file,subset,seed,duration_s,config_hash\nrec1487417411.hdf5,day,,60,\n")
+    write(ws / "results/table1.md"), write(ws / "mlflow.db", 4000), write(ws / "mlartifacts/1/a/artifacts/x.csv")
+    return ws
+
+
+def files(folder: Path) -> set[str]:
+    return {str(p.relative_to(folder)) for p in folder.rglob("*") if p.is_file()}
+
+
+def clean(ws: Path, *flags: str) -> list[str]:
+    out = subprocess.run(
+        [sys.executable, "-m", "evsteer.cli.clean", *flags, f"paths.root_dir={ws}"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    return out.stdout.splitlines()
+
+
+def test_clean_dry_run_lists_what_and_how_many_bytes_and_removes_nothing(workspace):
+    before = files(workspace)
+    lines = clean(workspace, "--dry-run")
+    assert files(workspace) == before
+    listed = {line.split()[-1] for line in lines if line.split()[0] != "kept" and "in all" not in line}
+    assert {
+        str(workspace / "outputs/train/2026-01-01/10-00-00"),
+        str(workspace / "multirun/table1/table1-20260101T000000"),  # the sweep as a whole
+        str(workspace / "data/cache/samples/rec1490000000-0a94e2f8cefafe68.h5"),
+    } <= listed
+    assert lines[-1] == "evsteer-clean: would remove 4 item(s), 0 MB (dry run)"
+    kept = [line for line in lines if line.split()[0] == "kept"]
+    assert len(kept) == 2 and "11-00-00 (can resume" in kept[0] and "12-00-00 (changed in the last 10" in kept[1]
+
+
+def test_clean_removes_what_can_be_regenerated_and_keeps_the_rest(workspace):
+    clean(workspace)
+    left = files(workspace)
+    assert not any(p.startswith(("outputs/train/2026-01-01/10-00-00", "multirun")) for p in left)
+    assert "outputs/train/2026-01-01/11-00-00/checkpoints/last.ckpt" in left  # can still resume
+    assert "outputs/train/2026-01-01/12-00-00/train.log" in left  # may be running
+    assert [p for p in left if p.startswith("data/cache")] == [
+        f"data/cache/samples/.rec1490000000-2.{os.getpid()}-0123abcd.tmp.h5"  # a live writer's
+    ]
+    assert {"results/table1.md", "mlflow.db", "data/ddd17/rec1487417411.hdf5"} <= left
+    assert len([p for p in left if p.startswith("data/synthetic/tiny/rec")]) == 2  # datasets only with --data
+
+
+def test_clean_data_and_mlflow_only_when_asked_and_never_real_recordings(workspace):
+    lines = clean(workspace, "--data", "--mlflow", "--all-runs")
+    left = files(workspace)
+    assert not (workspace / "data/synthetic/tiny").exists() and not (workspace / "outputs/train/2026-01-01").exists()
+    assert {"data/ddd17/rec1487417411.hdf5", "data/ddd17/manifest.csv", "results/table1.md"} <= left
+    assert "mlflow.db" not in left and not (workspace / "mlartifacts").exists()
+    assert lines[-1].startswith("evsteer-clean: removed ")
+
+
+def test_evsteer_clean_is_a_console_script():
+    import tomllib
+
+    project = tomllib.loads((Path(__file__).resolve().parents[1] / "pyproject.toml").read_text())["project"]
+    assert project["scripts"]["evsteer-clean"] == "evsteer.cli.clean:main"
