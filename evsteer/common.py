@@ -124,8 +124,9 @@ def parallel_map(
     """``[fn(job) for job in jobs]`` in up to ``n_jobs`` spawned processes (-1: all cores), with a progress bar.
 
     Spawned, not forked, so that no HDF5 handle or thread state of the caller is shared with a worker. The workers
-    die with this process, even if it is killed, so none goes on writing unowned. The results come in the order of
-    ``jobs``; the first failure cancels the jobs not yet started and is raised.
+    die with this process, even if it is killed, so none goes on writing unowned (one still starting, importing the
+    caller's main module, exits as soon as it has started, before it takes a job). The results come in the order
+    of ``jobs``; the first failure cancels the jobs not yet started and is raised.
     """
     n_jobs = min(resolve_n_jobs(n_jobs), max(len(jobs), 1))
     interval = 0.1 if sys.stderr.isatty() else LOG_BAR_INTERVAL_S  # 0.1: tqdm's default
