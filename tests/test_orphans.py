@@ -159,7 +159,7 @@ def test_run_child_and_its_workers_die_with_a_killed_parent(tmp_path):
     assert recordings(tmp_path) == written and len(written) < 40
 
 
-@pytest.mark.slow  # ~70 s on 2 busy cores: the stand-in above checks run_child in CI
+@pytest.mark.slow  # 35-120 s on 2 cores, by their load: the stand-in above checks run_child in CI
 def test_reproduce_child_and_its_workers_die_with_a_killed_reproduce(tmp_path):
     # three short day_sun recordings, so that the training child generates them with a pool of two workers
     args = [sys.executable, "-m", "evsteer.cli.reproduce", "table1", "preset=smoke", f"paths.root_dir={tmp_path}"]
