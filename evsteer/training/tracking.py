@@ -2,27 +2,37 @@
 
 The store is ``logger.tracking_uri`` (``sqlite:///<project root>/mlflow.db`` by default, or a server URI); each
 dataset has its own experiment whose artifact location is pinned when it is created (``logger.artifact_location``).
+Each run names the process that trains it (host, pid and its start time), so that a later start can mark KILLED the
+runs that a dead process left RUNNING.
 """
 
 from __future__ import annotations
 
 import csv
 import functools
+import logging
+import math
 import os
 import shlex
+import socket
 import subprocess
 import sys
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import psutil
 from hydra.experimental.callback import Callback
 from hydra.utils import get_class
+from mlflow.entities import RunTag
 from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
 from omegaconf import DictConfig, OmegaConf
 
-from evsteer.common import stable_hash
+from evsteer.common import START_TIME_SLACK_S, process_start_time, stable_hash
+from evsteer.training.store import create_store
+
+log = logging.getLogger(__name__)
 
 # Keys that say where things go or how fast they run, not what is computed: left out of ``config_hash``.
 BOOKKEEPING_KEYS = (
@@ -50,7 +60,9 @@ BOOKKEEPING_KEYS = (
 
 
 def ensure_experiment(tracking_uri: str, name: str, artifact_location: str | None) -> str:
-    """Id of experiment ``name``, created (with the store's schema) on first use with a pinned artifact location."""
+    """Id of experiment ``name``, created on first use with a pinned artifact location; the store itself is created
+    first, once, under a file lock (``store.create_store``)."""
+    create_store(tracking_uri)
     client = MlflowClient(tracking_uri=tracking_uri)
     experiment = client.get_experiment_by_name(name)
     if experiment is not None:
@@ -65,8 +77,8 @@ def ensure_experiment(tracking_uri: str, name: str, artifact_location: str | Non
 
 
 class CreateExperiment(Callback):
-    """Hydra callback: create the store and the experiment once in the launching process of a multirun, so that
-    parallel jobs never race on a fresh SQLite schema."""
+    """Hydra callback: create the store and the experiment once in the launching process of a multirun, before its
+    jobs start (jobs launched apart, by hand or by a scheduler, are serialised by the store's lock instead)."""
 
     def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
         ensure_experiment(config.logger.tracking_uri, config.logger.experiment_name, config.logger.artifact_location)
@@ -150,24 +162,71 @@ def run_tags(cfg: DictConfig) -> dict[str, str]:
     return {key: str(value) for key, value in tags.items()}
 
 
+def tested_run(run: Any) -> bool:
+    """Whether a finished run holds a result: test metrics, all of its final metrics finite, and no ``unavailable``
+    tag. Resuming, estimating and tables take only such runs as done (a NaN run is never a result)."""
+    metrics = run.data.metrics
+    return (
+        "test/rmse_deg" in metrics and not non_finite(final_metrics(metrics)) and not run.data.tags.get("unavailable")
+    )
+
+
 def finished_run(client: MlflowClient, experiment_id: str, tags: Mapping[str, str]) -> Any | None:
     """The latest finished run that computed this config (same ``config_hash`` and the same effective init: a
-    random-init fallback never stands in for ImageNet weights) and has test metrics, if any."""
+    random-init fallback never stands in for ImageNet weights) and has finite test metrics, if any."""
     runs = client.search_runs(
         [experiment_id],
         filter_string=f"tags.config_hash = '{tags['config_hash']}' and attributes.status = 'FINISHED'",
         order_by=["attributes.start_time DESC"],
     )
     return next(
-        (
-            r
-            for r in runs
-            if "test/rmse_deg" in r.data.metrics
-            and not r.data.tags.get("unavailable")
-            and r.data.tags.get("init_effective") == tags.get("init_effective")
-        ),
+        (r for r in runs if tested_run(r) and r.data.tags.get("init_effective") == tags.get("init_effective")),
         None,
     )
+
+
+def non_finite(metrics: Mapping[str, float]) -> list[str]:
+    """The keys of the NaN or infinite values (MLflow's SQL store keeps an infinite metric as +-float max)."""
+    return sorted(k for k, v in metrics.items() if not math.isfinite(v) or abs(v) >= sys.float_info.max)
+
+
+def process_tags() -> dict[str, str]:
+    """This process as run tags (``host``, ``pid`` and its start time ``pid_started``), so that a later start can
+    tell a run whose process died (or whose pid now belongs to another process) from one still running."""
+    me = psutil.Process()
+    return {"host": socket.gethostname(), "pid": str(me.pid), "pid_started": repr(me.create_time())}
+
+
+def process_alive(pid: int, started: float) -> bool:
+    """Whether process ``pid`` runs and is the one that started at ``started`` (not a later one given its pid); one
+    that cannot be looked at counts as alive, so that its run is left alone."""
+    now_started = process_start_time(pid)
+    return now_started is not None and (math.isinf(now_started) or abs(now_started - started) < START_TIME_SLACK_S)
+
+
+def mark_dead_runs_killed(client: MlflowClient, experiment_id: str) -> list[str]:
+    """Mark KILLED, with a log line each, the RUNNING runs of this host whose process is gone (killed with SIGKILL,
+    or its machine went down); runs of other hosts, or without process tags, are left alone. Returns their ids."""
+    host = socket.gethostname()
+    runs = client.search_runs(
+        [experiment_id], filter_string=f"attributes.status = 'RUNNING' and tags.host = '{host}'", max_results=50_000
+    )
+    dead = [
+        r
+        for r in runs
+        if {"pid", "pid_started"} <= r.data.tags.keys()
+        and not process_alive(int(r.data.tags["pid"]), float(r.data.tags["pid_started"]))
+    ]
+    for run in dead:
+        client.set_terminated(run.info.run_id, "KILLED")
+        log.warning(
+            "run %s (%s) was left RUNNING by process %s on %s, which is gone: marked KILLED",
+            run.info.run_id,
+            run.info.run_name,
+            run.data.tags["pid"],
+            host,
+        )
+    return [r.info.run_id for r in dead]
 
 
 def final_metrics(metrics: Mapping[str, float]) -> dict[str, float]:
@@ -187,10 +246,29 @@ def adopt_run(client: MlflowClient, run: Any, sweep_id: str | None) -> None:
 
 
 def record_unavailable(client: MlflowClient, experiment_id: str, tags: Mapping[str, str], reason: str) -> str:
-    """A finished run without metrics that says why this cell could not run (tables show the reason)."""
-    run = client.create_run(experiment_id, run_name=run_name(tags), tags={**tags, "unavailable": reason})
-    client.set_terminated(run.info.run_id, "FINISHED")
-    return run.info.run_id
+    """A finished run without metrics that says why this cell could not run (tables show the reason). One per
+    config: a re-run of the cell updates its record (the reason, the commit, and the sweep it now counts in) instead
+    of adding another."""
+    record = unavailable_record(client, experiment_id, tags["config_hash"])
+    if record is None:
+        run = client.create_run(experiment_id, run_name=run_name(tags), tags={**tags, "unavailable": reason})
+        client.set_terminated(run.info.run_id, "FINISHED")
+        return run.info.run_id
+    kept = ("sweep_id", "sweeps")  # the sweeps it counted in stay; adopt_run adds this one
+    fresh = {key: value for key, value in {**tags, "unavailable": reason}.items() if key not in kept}
+    client.log_batch(record.info.run_id, tags=[RunTag(key, value) for key, value in fresh.items()])
+    adopt_run(client, record, tags.get("sweep_id"))
+    return record.info.run_id
+
+
+def unavailable_record(client: MlflowClient, experiment_id: str, config_hash: str) -> Any | None:
+    """The latest record that this config could not run, if any."""
+    runs = client.search_runs(
+        [experiment_id],
+        filter_string=f"tags.config_hash = '{config_hash}' and attributes.status = 'FINISHED'",
+        order_by=["attributes.start_time DESC"],
+    )
+    return next((r for r in runs if r.data.tags.get("unavailable")), None)
 
 
 def run_name(tags: Mapping[str, str]) -> str:

@@ -10,7 +10,7 @@ from omegaconf import DictConfig
 
 from evsteer.common import DiskSpaceError
 from evsteer.data.synthetic.dataset import SyntheticDataset
-from evsteer.paths import CONF_DIR
+from evsteer.paths import CONF_SOURCE
 
 
 def synthesize(cfg: DictConfig) -> Path:
@@ -27,7 +27,7 @@ def synthesize(cfg: DictConfig) -> Path:
         raise SystemExit(f"evsteer-synth: {exc}") from None
 
 
-@hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="synth")
+@hydra.main(version_base="1.3", config_path=CONF_SOURCE, config_name="synth")
 def main(cfg: DictConfig) -> None:
     print(synthesize(cfg))
 
