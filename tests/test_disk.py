@@ -166,7 +166,8 @@ def workspace(tmp_path) -> Path:
     cache = ws / "data/cache/samples"
     write(cache / "rec1490000000-0a94e2f8cefafe68.h5", 30_000)
     write(cache / f".rec1490000000-1.{dead_pid()}-0123abcd.tmp.h5", 20_000)
-    write(cache / f".rec1490000000-2.{os.getpid()}-0123abcd.tmp.h5", 20_000)  # its writer lives: this process
+    write(cache / f"rec1490000000-3.h5.tmp{dead_pid()}", 20_000)  # the cache writer's name before common's
+    write(cache / f".rec1490000000-2.{os.getpid()}-0123abcd.tmp.h5", 20_000, age_s=0)  # its writer lives: this one
     tiny_dataset(ws / "data/synthetic/tiny").generate()
     real = ws / "data/ddd17"
     write(real / "rec1487417411.hdf5", 10_000)
@@ -200,7 +201,7 @@ def test_clean_dry_run_lists_what_and_how_many_bytes_and_removes_nothing(workspa
         str(workspace / "multirun/table1/table1-20260101T000000"),  # the sweep as a whole
         str(workspace / "data/cache/samples/rec1490000000-0a94e2f8cefafe68.h5"),
     } <= listed
-    assert lines[-1] == "evsteer-clean: would remove 4 item(s), 0 MB (dry run)"
+    assert lines[-1] == "evsteer-clean: would remove 5 item(s), 0 MB (dry run)"
     kept = [line for line in lines if line.split()[0] == "kept"]
     assert len(kept) == 2 and "11-00-00 (can resume" in kept[0] and "12-00-00 (changed in the last 10" in kept[1]
 

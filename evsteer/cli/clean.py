@@ -14,8 +14,6 @@ evsteer's manifest vouches for (real DDD17 recordings cannot be made again).
 from __future__ import annotations
 
 import argparse
-import os
-import re
 import shutil
 import sys
 import time
@@ -23,13 +21,12 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-from evsteer.common import format_bytes
+from evsteer.common import format_bytes, writer_gone
 from evsteer.data.manifest import ManifestError, read_manifest
 from evsteer.data.synthetic.recording import recording_name
 from evsteer.tables.spec import compose_train
 
 ACTIVE_S = 600.0  # a run folder changed this recently may belong to a running job
-TEMPORARY = re.compile(r"^\..+\.(\d+)-[0-9a-f]{8}\.tmp")  # common.temporary_path: .<stem>.<pid>-<hex>.tmp<suffix>
 
 
 @dataclass(frozen=True)
@@ -47,23 +44,12 @@ def tree_bytes(path: Path) -> int:
     return sum(p.lstat().st_size for p in path.rglob("*") if p.is_file() or p.is_symlink())
 
 
-def alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # someone else's process
-        return True
-    return True
-
-
 def stale_temporaries(folder: Path) -> Iterator[Path]:
-    """Temporary files of ``atomic_path`` under ``folder`` whose writing process is gone."""
+    """Temporary files under ``folder`` (``atomic_path``'s, and the ``<name>.tmp<pid>`` of earlier cache writers)
+    whose writing process is gone (``common.writer_gone``: when in doubt, kept)."""
     if folder.is_dir():
-        for path in folder.rglob(".*.tmp*"):
-            match = TEMPORARY.match(path.name)
-            if match and path.is_file() and not alive(int(match.group(1))):
-                yield path
+        for pattern in (".*.tmp*", "*.tmp[0-9]*"):
+            yield from (path for path in folder.rglob(pattern) if path.is_file() and writer_gone(path))
 
 
 def run_folders(top: Path) -> Iterator[Path]:
