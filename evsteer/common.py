@@ -3,6 +3,7 @@ stable hashes. It imports nothing else of the package, so any module may use it.
 
 from __future__ import annotations
 
+import ctypes
 import hashlib
 import json
 import logging
@@ -11,8 +12,12 @@ import multiprocessing
 import os
 import re
 import secrets
+import shutil
+import signal
 import sys
-from collections.abc import Callable, Iterable, Iterator, Sequence
+import threading
+import time
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from contextlib import contextmanager
 from pathlib import Path
@@ -24,6 +29,9 @@ from tqdm import tqdm
 SENSOR_HEIGHT = 260  # DAVIS346: pixel rows ...
 SENSOR_WIDTH = 346  # ... and columns, for APS frames and DVS events alike
 LOG_BAR_INTERVAL_S = 30.0  # tqdm's mininterval where stderr is no terminal (a log file): a bar line at most this often
+PR_SET_PDEATHSIG = 1  # prctl option (linux/prctl.h): the signal this process gets when its parent thread exits
+PARENT_POLL_S = 1.0  # where there is no prctl: how often a worker looks whether its parent is still there
+NO_SPACE_CHECK = "EVSTEER_NO_SPACE_CHECK"  # =1: start even where the disk seems to lack the bytes a job will write
 START_TIME_SLACK_S = 2.0  # process start times are only as exact as the boot time the kernel gives (whole seconds)
 # the writer's pid in a ``temporary_path`` name, or in the ``<name>.tmp<pid>`` of the cache writer before it
 WRITER_PID = re.compile(r"\.(\d+)-[0-9a-f]+\.tmp|\.tmp(\d+)$")
@@ -47,13 +55,87 @@ def resolve_n_jobs(value: int | str, what: str = "n_jobs") -> int:
     return n
 
 
+class DiskSpaceError(OSError):
+    """A job would write more than its folder's file system has free; raised before it starts."""
+
+
+def format_bytes(n: float) -> str:
+    """``850 MB``, ``1.2 GB`` (decimal units, as ``df -H``)."""
+    return f"{n / 1e9:.1f} GB" if n >= 1e9 else f"{n / 1e6:.0f} MB"
+
+
+def _existing(folder: Path) -> Path:
+    """``folder``, or its nearest ancestor that exists (the file system it will be on)."""
+    folder = folder.absolute()
+    while not folder.exists():
+        folder = folder.parent
+    return folder
+
+
+def check_free_space(needs: Mapping[str | os.PathLike, int], what: str, override: str = f"{NO_SPACE_CHECK}=1") -> None:
+    """Raise ``DiskSpaceError`` (one line: the need, the free space, the folders, the way out) when the bytes that
+    ``what`` will write into the folders of ``needs`` (folder -> bytes) exceed what their file system has free (the
+    folders on one file system are summed), unless ``EVSTEER_NO_SPACE_CHECK=1``."""
+    if os.environ.get(NO_SPACE_CHECK) == "1":
+        return
+    devices: dict[int, list[tuple[Path, int]]] = {}
+    for folder, needed in needs.items():
+        if needed > 0:
+            devices.setdefault(_existing(Path(folder)).stat().st_dev, []).append((Path(folder), needed))
+    for items in devices.values():
+        needed, free = sum(n for _, n in items), shutil.disk_usage(_existing(items[0][0])).free
+        if free < needed:
+            where = " and ".join(str(folder) for folder, _ in items)
+            raise DiskSpaceError(
+                f"{what} needs about {format_bytes(needed)} in {where}, which has {format_bytes(free)} free: free "
+                f"some space (evsteer-clean --dry-run lists what can be regenerated), write elsewhere, or use "
+                f"{override} to start anyway"
+            )
+
+
+def _parent_death_signal() -> Callable[[], bool]:
+    """A function that asks the kernel to SIGKILL the calling process when its parent thread exits (Linux's
+    ``prctl(PR_SET_PDEATHSIG)``) and returns whether it could; elsewhere one that does nothing and returns False."""
+    try:
+        prctl = ctypes.CDLL(None, use_errno=True).prctl
+    except (AttributeError, OSError):  # no prctl: not Linux
+        return lambda: False
+    return lambda: prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0) == 0
+
+
+# Looked up once, at import, so that a child between fork and exec (a ``preexec_fn``) only calls it.
+set_parent_death_signal = _parent_death_signal()
+
+
+def die_with_parent(parent_pid: int, watch: bool = True) -> None:
+    """Make this process die when ``parent_pid``, its parent, does, even by SIGKILL (which lets no parent clean up).
+
+    On Linux the kernel kills it; a parent that died before the signal was set is caught by the check that follows
+    (the process has then been reparented). Elsewhere, with ``watch``, a daemon thread polls the parent's pid."""
+    if set_parent_death_signal():
+        if os.getppid() != parent_pid:
+            os._exit(1)
+        return
+    if not watch:
+        return
+
+    def poll_parent() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(PARENT_POLL_S)
+        os._exit(1)
+
+    threading.Thread(target=poll_parent, name="die-with-parent", daemon=True).start()
+
+
 def parallel_map(
     fn: Callable[[Job], Result], jobs: Sequence[Job], n_jobs: int | str = 1, desc: str = "", unit: str = "job"
 ) -> list[Result]:
     """``[fn(job) for job in jobs]`` in up to ``n_jobs`` spawned processes (-1: all cores), with a progress bar.
 
-    Spawned, not forked, so that no HDF5 handle or thread state of the caller is shared with a worker. The results
-    come in the order of ``jobs``; the first failure cancels the jobs not yet started and is raised.
+    Spawned, not forked, so that no HDF5 handle or thread state of the caller is shared with a worker. The workers
+    die with this process, even if it is killed, so none goes on writing unowned (one still starting, importing the
+    caller's main module, exits as soon as it has started, before it takes a job). The results come in the order
+    of ``jobs``; the first failure cancels the jobs not yet started and is raised.
     """
     n_jobs = min(resolve_n_jobs(n_jobs), max(len(jobs), 1))
     interval = 0.1 if sys.stderr.isatty() else LOG_BAR_INTERVAL_S  # 0.1: tqdm's default
@@ -64,7 +146,14 @@ def parallel_map(
                 results.append(fn(job))
                 bar.update()
             return results
-        pool = ProcessPoolExecutor(n_jobs, mp_context=multiprocessing.get_context("spawn"))
+        # The parent-death signal fires when the thread that started a worker exits: the pool starts its spawned
+        # workers in submit(), in this thread, which waits below until they are done.
+        pool = ProcessPoolExecutor(
+            n_jobs,
+            mp_context=multiprocessing.get_context("spawn"),
+            initializer=die_with_parent,
+            initargs=(os.getpid(),),
+        )
         try:
             futures = [pool.submit(fn, job) for job in jobs]
             for future in as_completed(futures):

@@ -8,6 +8,7 @@ import hydra
 from hydra.utils import get_class, instantiate
 from omegaconf import DictConfig
 
+from evsteer.common import DiskSpaceError
 from evsteer.data.synthetic.dataset import SyntheticDataset
 from evsteer.errors import UserError, reports_user_errors, user_errors_in_one_line
 from evsteer.paths import CONF_SOURCE
@@ -23,7 +24,10 @@ def synthesize(cfg: DictConfig) -> Path:
             "use dataset=synthetic"
         )
     dataset = instantiate(cfg.dataset)
-    return dataset.generate(force=bool(cfg.force), preview=bool(cfg.preview))
+    try:
+        return dataset.generate(force=bool(cfg.force), preview=bool(cfg.preview))
+    except DiskSpaceError as exc:  # nothing was written: one line, no traceback
+        raise SystemExit(f"evsteer-synth: {exc}") from None
 
 
 @reports_user_errors
