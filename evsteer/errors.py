@@ -22,6 +22,8 @@ from hydra._internal.utils import run_and_report
 from hydra.errors import ConfigCompositionException, MissingConfigException, OverrideParseException
 from omegaconf.errors import MissingMandatoryValue, OmegaConfBaseException, ValidationError
 
+from evsteer.common import DiskSpaceError
+
 USAGE_ERROR = 2  # the exit status of a usage mistake, as argparse gives
 FULL_ERROR = "HYDRA_FULL_ERROR"
 
@@ -32,7 +34,7 @@ class UserError(Exception):
 
 
 COMPOSITION_ERRORS = (ConfigCompositionException, OverrideParseException)
-JOB_ERRORS = (UserError, ValidationError, MissingMandatoryValue)
+JOB_ERRORS = (UserError, ValidationError, MissingMandatoryValue, DiskSpaceError)  # a full disk: the user frees it
 _hydra_asked_to_raise = False  # set while reports_user_errors has set FULL_ERROR for Hydra, not the user
 
 

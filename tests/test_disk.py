@@ -111,9 +111,9 @@ def test_evsteer_synth_says_so_in_one_line(tmp_path):
     out = subprocess.run(
         [sys.executable, "-m", "evsteer.data.synthetic.cli", *args], capture_output=True, text=True, timeout=120
     )
-    assert out.returncode == 1 and "Traceback" not in out.stderr
+    assert out.returncode == 2 and "Traceback" not in out.stderr
     (line,) = out.stderr.splitlines()
-    assert line.startswith("evsteer-synth: generating 1 recording(s) of synthetic/huge needs about 8700000.0 GB in ")
+    assert line.startswith("generating 1 recording(s) of synthetic/huge needs about 8700000.0 GB in ")
     assert line.endswith(
         "free: free some space (evsteer-clean --dry-run lists what can be regenerated), write "
         "elsewhere, or use EVSTEER_NO_SPACE_CHECK=1 to start anyway"

@@ -229,7 +229,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except DiskSpaceError as exc:  # nothing was started
         print(f"evsteer-reproduce: {exc}", file=sys.stderr)
-        return 1
+        return 2
     return max(codes)
 
 

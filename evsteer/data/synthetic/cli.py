@@ -8,7 +8,6 @@ import hydra
 from hydra.utils import get_class, instantiate
 from omegaconf import DictConfig
 
-from evsteer.common import DiskSpaceError
 from evsteer.data.synthetic.dataset import SyntheticDataset
 from evsteer.errors import UserError, reports_user_errors, user_errors_in_one_line
 from evsteer.paths import CONF_SOURCE
@@ -23,11 +22,7 @@ def synthesize(cfg: DictConfig) -> Path:
             f"evsteer-synth makes synthetic datasets; dataset={cfg.dataset.name} is not one (_target_: {target}): "
             "use dataset=synthetic"
         )
-    dataset = instantiate(cfg.dataset)
-    try:
-        return dataset.generate(force=bool(cfg.force), preview=bool(cfg.preview))
-    except DiskSpaceError as exc:  # nothing was written: one line, no traceback
-        raise SystemExit(f"evsteer-synth: {exc}") from None
+    return instantiate(cfg.dataset).generate(force=bool(cfg.force), preview=bool(cfg.preview))
 
 
 @reports_user_errors
