@@ -125,7 +125,7 @@ def test_a_sweep_refuses_to_start_without_the_space(tmp_path, little_space, monk
     started = []
     monkeypatch.setattr(reproduce, "run_child", lambda command, env: started.append(env) or 1)
     argv = ["table1", "preset=smoke", f"paths.root_dir={tmp_path}"]
-    assert reproduce.main(argv) == 1 and not started
+    assert reproduce.main(argv) == 2 and not started
     (line,) = [x for x in capsys.readouterr().err.splitlines() if "needs about" in x]
     assert line.startswith("evsteer-reproduce: the sweep of table1 needs about ")
     assert f"in {tmp_path}/multirun and {tmp_path}/data/synthetic/smoke and " in line
