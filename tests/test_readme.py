@@ -31,7 +31,7 @@ HELP = " --help >/dev/null"
 TABLE = "command -v evsteer-reproduce >/dev/null && evsteer-train"  # a table's sweep: its config, composed
 TOOLS = (
     "evsteer-inspect evsteer-calibrate evsteer-card evsteer-synth evsteer-prepare evsteer-probe evsteer-train "
-    "evsteer-reproduce evsteer-table pytest mlflow ruff"
+    "evsteer-reproduce evsteer-table evsteer-clean pytest mlflow ruff"
 )
 
 # README command (its comment stripped) -> what is appended to make it light ...
@@ -39,6 +39,10 @@ APPEND = {
     "evsteer-probe subset=day_sun modality=events": CFG,
     "evsteer-train model=resnet18 modality=diff subset=night": CFG,
     "evsteer-train init=imagenet init.weights_path=/path/resnet50-0676ba61.pth": CFG,
+    "evsteer-train preset=smoke": CFG,
+    "evsteer-train callbacks.slim_checkpoints.keep_last=true": CFG,
+    # never against the checkout: the clean commands remove files
+    **{f"evsteer-clean{flag}": " paths.root_dir={tmp}" for flag in (" --dry-run", "", " --data")},
     "mlflow ui --backend-store-uri sqlite:///$PWD/mlflow.db": HELP,
     'python -m pytest -m "not slow" -q': " -p no:cacheprovider --collect-only tests/test_common.py",
     "evsteer-inspect tests/data/davis346-street/davis346-street.aedat4": "",  # seconds, as printed
@@ -65,6 +69,12 @@ REPLACE = {
     "evsteer-reproduce all": "command -v evsteer-reproduce",  # the tables one by one: each has its line above
     "evsteer-table table1 [--sweep ID] [--force]": "evsteer-table" + HELP,
     'pip install "evsteer[davis]"': '.venv/bin/python -c "import aedat"',  # installed with dev, as the README says
+    # a wheel built offline, not installed (tests/test_install.py installs one into a fresh environment)
+    "pip wheel . --no-deps -w dist && pip install dist/evsteer-*.whl": "pip wheel . --no-deps --no-build-isolation "
+    "--no-index -q -w {tmp} && ls {tmp}/evsteer-*.whl >/dev/null",
+    "mkdir -p ~/evsteer-work && cd ~/evsteer-work": "mkdir -p {tmp}/work && cd {tmp}/work",
+    "EVSTEER_ROOT=/scratch/evsteer evsteer-reproduce table1": "command -v evsteer-reproduce >/dev/null && "
+    "EVSTEER_ROOT={tmp} evsteer-train table=table1 --cfg job --resolve | grep -q 'root_dir: {tmp}$'",
     "ruff format . && ruff check .": "ruff format --check tests/test_readme.py && ruff check tests/test_readme.py",
 }
 LIGHT = {**{command: command + suffix for command, suffix in APPEND.items()}, **REPLACE}
