@@ -98,27 +98,31 @@ def test_smoke_table_goes_beside_a_fuller_committed_one_then_resumes_and_replace
     assert f"wrote {results / 'table1.md'}" in second.stdout and "(estimated: nothing to train)" in second.stdout
 
 
-def test_a_table_cell_without_imagenet_weights_is_recorded_as_unavailable(tmp_path):
-    out = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "evsteer.training.train",
-            "table=table6",
-            "+arm=resnet50_imagenet",
-            "preset=smoke",
-            f"paths.root_dir={tmp_path}",
-            f"init.weights_path={tmp_path}/absent.pth",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-    assert out.returncode == 0, out.stderr[-3000:]
+def test_a_table_cell_without_imagenet_weights_is_recorded_as_unavailable_once(tmp_path):
+    """Its record says why, holds no metrics, and a re-run in another sweep updates it instead of adding one."""
+    for sweep in ("first", "second"):
+        out = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "evsteer.training.train",
+                "table=table6",
+                "+arm=resnet50_imagenet",
+                "preset=smoke",
+                f"table.sweep_id={sweep}",
+                f"paths.root_dir={tmp_path}",
+                f"init.weights_path={tmp_path}/absent.pth",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+        assert out.returncode == 0, out.stderr[-3000:]
     client = MlflowClient(tracking_uri=f"sqlite:///{tmp_path}/mlflow.db")
     (run,) = client.search_runs([e.experiment_id for e in client.search_experiments()])
     assert run.info.status == "FINISHED" and run.data.tags["unavailable"] == "ImageNet weights unavailable"
     assert run.data.tags["row"] == "resnet50_imagenet" and not run.data.metrics
+    assert (run.data.tags["sweep_id"], run.data.tags["sweeps"]) == ("first", "first,second")
     assert not (tmp_path / "data").exists()  # nothing was generated or trained
 
 

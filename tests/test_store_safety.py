@@ -220,28 +220,3 @@ def test_a_rerun_of_an_unavailable_cell_updates_its_one_record(tmp_path, new_sto
     spec = load_table_spec("table6")
     for sweep in ("s1", "s2"):
         assert collect(client, spec, sweep).cells[("resnet50_imagenet", "all")].unavailable == "download refused"
-
-
-def test_each_rerun_of_a_table6_cell_without_weights_reuses_its_record(tmp_path):
-    for sweep in ("first", "second"):
-        run = subprocess.run(
-            [
-                sys.executable,
-                "-m",
-                "evsteer.training.train",
-                "table=table6",
-                "+arm=resnet50_imagenet",
-                "preset=smoke",
-                f"table.sweep_id={sweep}",
-                f"paths.root_dir={tmp_path}",
-                f"init.weights_path={tmp_path}/absent.pth",
-            ],
-            capture_output=True,
-            text=True,
-            timeout=300,
-        )
-        assert run.returncode == 0, run.stderr[-3000:]
-    client = MlflowClient(tracking_uri=f"sqlite:///{tmp_path}/mlflow.db")
-    (record,) = client.search_runs([e.experiment_id for e in client.search_experiments()])
-    assert record.data.tags["unavailable"] == "ImageNet weights unavailable"
-    assert (record.data.tags["sweep_id"], record.data.tags["sweeps"]) == ("first", "first,second")
