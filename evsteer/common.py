@@ -14,10 +14,11 @@ import re
 import secrets
 import shutil
 import signal
+import socket
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, MutableMapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from contextlib import contextmanager
 from pathlib import Path
@@ -31,10 +32,11 @@ SENSOR_WIDTH = 346  # ... and columns, for APS frames and DVS events alike
 LOG_BAR_INTERVAL_S = 30.0  # tqdm's mininterval where stderr is no terminal (a log file): a bar line at most this often
 PR_SET_PDEATHSIG = 1  # prctl option (linux/prctl.h): the signal this process gets when its parent thread exits
 PARENT_POLL_S = 1.0  # where there is no prctl: how often a worker looks whether its parent is still there
+LAUNCHER_PID = "EVSTEER_LAUNCHER_PID"  # the pid of the process a child dies with (die_with_launcher)
 NO_SPACE_CHECK = "EVSTEER_NO_SPACE_CHECK"  # =1: start even where the disk seems to lack the bytes a job will write
 START_TIME_SLACK_S = 2.0  # process start times are only as exact as the boot time the kernel gives (whole seconds)
 # the writer's pid in a ``temporary_path`` name, or in the ``<name>.tmp<pid>`` of the cache writer before it
-WRITER_PID = re.compile(r"\.(\d+)-[0-9a-f]+\.tmp|\.tmp(\d+)$")
+WRITER_PID = re.compile(r"\.(\d+)-[0-9a-f]+(?:@([0-9a-f]{8}))?\.tmp|\.tmp(\d+)$")
 
 log = logging.getLogger(__name__)
 
@@ -127,6 +129,21 @@ def die_with_parent(parent_pid: int, watch: bool = True) -> None:
     threading.Thread(target=poll_parent, name="die-with-parent", daemon=True).start()
 
 
+def die_with_launcher(environ: MutableMapping[str, str] = os.environ) -> None:
+    """``die_with_parent`` for a process started by ``launch_dying_with_me``'s environment: the launcher's pid comes
+    in ``LAUNCHER_PID`` (taken out, so that this process's own children are not misled). The child sets the signal
+    itself, as a first step: a ``preexec_fn`` would run between fork and exec in a parent whose other threads (torch,
+    MLflow) may hold locks, which Python's docs warn can deadlock."""
+    pid = environ.pop(LAUNCHER_PID, None)
+    if pid is not None:
+        die_with_parent(int(pid))
+
+
+def launch_dying_with_me(environ: Mapping[str, str]) -> dict[str, str]:
+    """``environ`` for a child that calls ``die_with_launcher`` first: it then dies with this process."""
+    return {**environ, LAUNCHER_PID: str(os.getpid())}
+
+
 def parallel_map(
     fn: Callable[[Job], Result], jobs: Sequence[Job], n_jobs: int | str = 1, desc: str = "", unit: str = "job"
 ) -> list[Result]:
@@ -166,11 +183,18 @@ def parallel_map(
         return [future.result() for future in futures]
 
 
+def host_tag() -> str:
+    """8 hex digits naming this host in temporary names, so that a folder shared between hosts tells whose pid a
+    temporary carries."""
+    return hashlib.sha256(socket.gethostname().encode()).hexdigest()[:8]
+
+
 def temporary_path(path: str | os.PathLike) -> Path:
-    """A hidden name beside ``path``, unique to this process and call, ending like ``path`` (so that writers that
-    go by the suffix still work), e.g. ``.rec1.1234-9f2c.tmp.hdf5`` for ``rec1.hdf5``."""
+    """A hidden name beside ``path``, unique to this process and call, naming its pid and host and ending like
+    ``path`` (so that writers that go by the suffix still work), e.g. ``.rec1.1234-9f2c6a01@5e0c8b1d.tmp.hdf5``
+    for ``rec1.hdf5``."""
     path = Path(path)
-    return path.with_name(f".{path.stem}.{os.getpid()}-{secrets.token_hex(4)}.tmp{path.suffix}")
+    return path.with_name(f".{path.stem}.{os.getpid()}-{secrets.token_hex(4)}@{host_tag()}.tmp{path.suffix}")
 
 
 @contextmanager
@@ -214,11 +238,12 @@ def process_start_time(pid: int) -> float | None:
 def writer_gone(temporary: Path) -> bool:
     """Whether the process named in ``temporary``'s name can no longer be writing it: no process has its pid, it
     is a zombie, or the pid now belongs to a process started after the file was last written (the pid was reused).
-    A name without a pid, or a writer that cannot be looked at, counts as alive: when in doubt, keep the file."""
+    A name without a pid, one written on another host (a shared folder), or a writer that cannot be looked at counts
+    as alive: when in doubt, keep the file. Names of earlier versions carry no host: they are taken as this host's."""
     match = WRITER_PID.search(temporary.name)
-    if match is None:
+    if match is None or match.group(2) not in (None, host_tag()):
         return False
-    started = process_start_time(int(match.group(1) or match.group(2)))
+    started = process_start_time(int(match.group(1) or match.group(3)))
     if started is None:
         return True
     try:
@@ -231,8 +256,7 @@ def writer_gone(temporary: Path) -> bool:
 def remove_stale_temporaries(folder: str | os.PathLike, pattern: str = "*") -> list[Path]:
     """Remove the temporaries in ``folder`` (those of ``pattern``) whose writer is gone, as a writer does before it
     starts there, and return them (those named ``<name>.tmp<pid>`` by earlier versions too); a live writer's
-    temporary is kept. The pids are this host's: a folder that processes on other hosts write into needs those
-    hosts' writers finished first."""
+    temporary is kept, and so is one written on another host, whose processes this host cannot see."""
     legacy = Path(folder).glob(f"{pattern}.tmp[0-9]*")
     removed = [tmp for tmp in [*leftover_temporaries(folder, pattern), *legacy] if writer_gone(tmp)]
     for tmp in removed:

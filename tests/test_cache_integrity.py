@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from prepare_helpers import compose_cfg, prepare_config, write_dataset
 
-from evsteer.common import remove_stale_temporaries
+from evsteer.common import host_tag, remove_stale_temporaries
 from evsteer.data.cache import INTEGRITY_ATTR, cache_damage
 
 WRITER = """import sys, time
@@ -119,8 +119,11 @@ def test_temporaries_of_killed_writers_are_removed_live_ones_kept(prepared):
         assert killed_tmp.is_file() and live_tmp.is_file()  # a killed process cannot remove its own
         legacy = cache_dir / f"{cache.name}.tmp{killed.pid}"  # as the cache writer of earlier versions named them
         legacy.write_bytes(b"partial")
+        foreign = cache_dir / killed_tmp.name.replace(f"@{host_tag()}.", "@0123abcd.")  # the dead pid, another host
+        foreign.write_bytes(b"partial")
         prepare_config(compose_cfg(manifest, cache_dir))  # the next writer to start in the folder
         assert not killed_tmp.exists() and not legacy.exists() and live_tmp.is_file()
+        assert foreign.is_file()  # its pid is another host's: this host cannot tell whether its writer lives
         # the live writer's pid on a file written before that process started: the pid was reused, the file is stale
         reused = cache_dir / live_tmp.name.replace("rec9-live", "rec8-old")
         reused.write_bytes(b"partial")
@@ -131,4 +134,4 @@ def test_temporaries_of_killed_writers_are_removed_live_ones_kept(prepared):
     finally:
         live.kill()
         live.wait(10)
-    assert remove_stale_temporaries(cache_dir) == [live_tmp] and cache.is_file()
+    assert remove_stale_temporaries(cache_dir) == [live_tmp] and cache.is_file() and foreign.is_file()

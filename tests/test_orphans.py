@@ -130,13 +130,14 @@ def test_synth_workers_die_with_a_killed_parent_and_write_nothing_more(tmp_path)
 STAND_IN = """
 import sys, time
 from pathlib import Path
-from evsteer.common import parallel_map
+from evsteer.common import die_with_launcher, parallel_map
 
 def job(path):
     time.sleep(0.5)
     Path(path).write_text("done")
 
 if __name__ == "__main__":
+    die_with_launcher()
     parallel_map(job, [f"{sys.argv[1]}/rec{i}.hdf5" for i in range(40)], 2)
 """
 RUN_CHILD = (

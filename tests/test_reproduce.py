@@ -14,6 +14,7 @@ import time
 import pytest
 from mlflow.tracking import MlflowClient
 
+from evsteer.cli import reproduce as reproduce_cli
 from evsteer.cli.reproduce import Interrupted, run_child
 from evsteer.tables.spec import load_table_spec
 
@@ -145,3 +146,14 @@ def test_an_interrupted_reproduce_stops_its_sweep_process(tmp_path):
         os.kill(int(pid_file.read_text()), 0)  # the child is gone (and reaped)
     assert signal.getsignal(signal.SIGTERM) is before  # the handler is only there while the child runs
     assert run_child([sys.executable, "-c", "raise SystemExit(3)"], dict(os.environ)) == 3
+
+
+@pytest.mark.parametrize("stop, code", [(Interrupted(signal.SIGTERM), 143), (KeyboardInterrupt(), 130)])
+def test_an_interrupted_reproduce_exits_as_evsteer_train_does(stop, code, monkeypatch):
+    """128 + the signal's number, so that a scheduler tells a stopped sweep from a finished one."""
+
+    def interrupted(*args):
+        raise stop
+
+    monkeypatch.setattr(reproduce_cli, "reproduce", interrupted)
+    assert reproduce_cli.main(["table1", "preset=smoke"]) == code

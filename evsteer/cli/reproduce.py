@@ -17,7 +17,6 @@ unless ``--no-space-check`` is given.
 from __future__ import annotations
 
 import datetime as dt
-import functools
 import os
 import shlex
 import signal
@@ -32,7 +31,7 @@ from hydra.utils import get_class, instantiate
 from omegaconf import DictConfig
 
 from evsteer.cli.table import build_table
-from evsteer.common import NO_SPACE_CHECK, DiskSpaceError, check_free_space, die_with_parent
+from evsteer.common import NO_SPACE_CHECK, DiskSpaceError, check_free_space, launch_dying_with_me
 from evsteer.data.synthetic import SyntheticDataset
 from evsteer.errors import one_line
 from evsteer.models.resnet import ImageNetWeightsError, load_imagenet_state_dict
@@ -66,19 +65,23 @@ def seed_override(value: str) -> str:
 class Interrupted(Exception):
     """This process was asked to stop (SIGTERM, e.g. from ``timeout`` or a batch scheduler)."""
 
+    def __init__(self, signum: int):
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
 
 def run_child(command: list[str], env: dict[str, str]) -> int:
     """Run ``command`` and return its exit code; if this process is interrupted meanwhile (Ctrl-C or SIGTERM) the
     child is stopped too before the interruption propagates, and if it is killed (SIGKILL: nothing runs here) the
     kernel kills the child, so no training is left running unowned (the child's own pool workers die with it)."""
 
-    def stop(signum, frame):
-        raise Interrupted(signal.Signals(signum).name)
+    def stop(signum: int, frame: object) -> None:
+        raise Interrupted(signum)
 
-    # The parent-death signal is set between fork and exec (Popen has no other way to set it) and fires when the
-    # thread that started the child exits: run_child is called from the main thread (signal.signal below needs it),
-    # which lives as long as this process.
-    child = subprocess.Popen(command, env=env, preexec_fn=functools.partial(die_with_parent, os.getpid(), watch=False))
+    # The child sets its parent-death signal itself (die_with_launcher), which fires when the thread that started it
+    # exits: run_child is called from the main thread (signal.signal below needs it), which lives as long as this
+    # process.
+    child = subprocess.Popen(command, env=launch_dying_with_me(env))
     previous = signal.signal(signal.SIGTERM, stop)
     try:
         return child.wait()
@@ -217,13 +220,13 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         codes = [reproduce(t, overrides, command, force) for t in (tables if argv[0] == "all" else argv[:1])]
-    except (Interrupted, KeyboardInterrupt):
+    except (Interrupted, KeyboardInterrupt) as exc:
         print(
             "evsteer-reproduce: interrupted; the sweep was stopped, finished cells are kept, re-run the same "
             "command to resume",
             file=sys.stderr,
         )
-        return 130
+        return 128 + (exc.signum if isinstance(exc, Interrupted) else signal.SIGINT)  # as evsteer-train exits
     except HydraException as exc:  # an override that composes no config: nothing was started
         print(f"evsteer-reproduce: {one_line(exc)}", file=sys.stderr)
         return 2

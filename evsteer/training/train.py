@@ -25,6 +25,7 @@ from mlflow.tracking import MlflowClient
 from omegaconf import DictConfig, OmegaConf
 from pytorch_lightning.loggers import MLFlowLogger
 
+from evsteer.common import die_with_launcher
 from evsteer.data.prepare import prepare
 from evsteer.errors import UserError, reports_user_errors, user_errors_in_one_line
 from evsteer.metrics import steering_metrics
@@ -252,4 +253,5 @@ def main(cfg: DictConfig) -> float:
 
 
 if __name__ == "__main__":
+    die_with_launcher()  # started by evsteer-reproduce: die with it, even if it is killed
     main()
