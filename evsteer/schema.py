@@ -51,7 +51,7 @@ class ModalitySchema:
 
 @dataclass
 class EventsSchema(ModalitySchema):
-    percentile: Number = MISSING
+    percentile: Number = bounded(gt=0, le=100)  # set from preparation.event_percentile, or on its own
     scaling: str = MISSING
 
 

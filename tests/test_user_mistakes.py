@@ -41,6 +41,7 @@ def single_line(text: str) -> str:
         ("preparation.output_size=[64,400]", "preparation.output_size=[64, 400] is invalid: item 1 must be <= 346"),
         ("preparation.output_size=[64]", "preparation.output_size=[64] is invalid: it must have 2 items"),
         ("preparation.event_percentile=150", "preparation.event_percentile=150 is invalid: it must be <= 100"),
+        ("modality.percentile=150", "modality.percentile=150 is invalid: it must be <= 100"),
         ("preparation.event_percentile=0", "preparation.event_percentile=0 is invalid: it must be > 0"),
         ("trainer.max_epochs=-1", "trainer.max_epochs=-1 is invalid: it must be >= 1"),
         ("preparation.split.val_fraction=1", "preparation.split.val_fraction=1 is invalid: it must be < 1"),
