@@ -16,6 +16,7 @@ import pytest
 from setuptools import find_packages
 
 from evsteer.paths import CHECKOUT, CONF_DIR, InstallError, config_dir, find_workspace, is_checkout
+from evsteer.training import tracking
 
 ROOT = Path(__file__).resolve().parents[1]
 SOURCES = ("pyproject.toml", "README.md", "evsteer", "conf", "experiments")  # what an sdist is built from
@@ -169,3 +170,11 @@ def test_a_checkout_on_pythonpath_without_its_install_is_refused(wheel_venv, tmp
     )
     assert done.returncode == 1 and "not installed (an editable install" in done.stderr
     assert done.stderr.strip().splitlines()[-1].endswith(f"install this checkout (pip install -e {ROOT})")
+
+
+def test_an_installed_wheel_names_no_commit(monkeypatch):
+    """Runs name the commit of the checkout they run from; a wheel's code has none, even where its venv lies inside
+    some other git checkout."""
+    assert re.fullmatch(r"[0-9a-f]{12}(-dirty)?", tracking.code_version())
+    monkeypatch.setattr(tracking, "CHECKOUT", None)
+    assert tracking.code_version.__wrapped__() == "unknown"  # the cached value is this process's

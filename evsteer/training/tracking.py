@@ -30,6 +30,7 @@ from mlflow.tracking import MlflowClient
 from omegaconf import DictConfig, OmegaConf
 
 from evsteer.common import START_TIME_SLACK_S, process_start_time, stable_hash
+from evsteer.paths import CHECKOUT
 from evsteer.training.store import create_store
 
 log = logging.getLogger(__name__)
@@ -105,9 +106,11 @@ def config_hash(cfg: DictConfig, exclude: Sequence[str] = BOOKKEEPING_KEYS) -> s
 @functools.cache
 def code_version(paths: tuple[str, ...] = ("evsteer", "conf", "experiments")) -> str:
     """The commit the code runs from (``-dirty`` when the files under ``paths`` differ from it, new files included),
-    or ``unknown``; read once per process, when the code was loaded, so that every job of a sweep names the code it
-    really ran."""
-    root = Path(__file__).resolve().parents[2]
+    or ``unknown`` (an installed wheel: its folder may lie inside some other git checkout); read once per process,
+    when the code was loaded, so that every job of a sweep names the code it really ran."""
+    root = CHECKOUT
+    if root is None:
+        return "unknown"
     try:
         commit = subprocess.run(
             ["git", "rev-parse", "--short=12", "HEAD"], cwd=root, capture_output=True, text=True, check=True, timeout=10
