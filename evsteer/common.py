@@ -18,7 +18,7 @@ import socket
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterable, Iterator, Mapping, MutableMapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, MutableMapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from contextlib import contextmanager
 from pathlib import Path
@@ -217,9 +217,14 @@ def stable_hash(material: Any) -> str:
     return hashlib.sha256(json.dumps(material, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
-def leftover_temporaries(folder: str | os.PathLike, pattern: str = "*") -> Iterable[Path]:
-    """Temporary files that ``atomic_path`` left in ``folder`` (a killed process cannot remove its own)."""
-    return Path(folder).glob(f".{pattern}.tmp*")
+def leftover_temporaries(folder: str | os.PathLike, pattern: str = "*", recursive: bool = False) -> list[Path]:
+    """The temporary files of writers in ``folder`` (and below it, if ``recursive``) whose names match ``pattern``:
+    ``atomic_path``'s, and the ``<name>.tmp<pid>`` of earlier cache writers (a killed process cannot remove its
+    own); whether their writer is gone is ``writer_gone``'s question."""
+    folder = Path(folder)
+    glob = folder.rglob if recursive else folder.glob
+    found = {*glob(f".{pattern}.tmp*"), *glob(f"{pattern}.tmp[0-9]*")}
+    return sorted(path for path in found if path.is_file())
 
 
 def process_start_time(pid: int) -> float | None:
@@ -257,8 +262,7 @@ def remove_stale_temporaries(folder: str | os.PathLike, pattern: str = "*") -> l
     """Remove the temporaries in ``folder`` (those of ``pattern``) whose writer is gone, as a writer does before it
     starts there, and return them (those named ``<name>.tmp<pid>`` by earlier versions too); a live writer's
     temporary is kept, and so is one written on another host, whose processes this host cannot see."""
-    legacy = Path(folder).glob(f"{pattern}.tmp[0-9]*")
-    removed = [tmp for tmp in [*leftover_temporaries(folder, pattern), *legacy] if writer_gone(tmp)]
+    removed = [tmp for tmp in leftover_temporaries(folder, pattern) if writer_gone(tmp)]
     for tmp in removed:
         tmp.unlink(missing_ok=True)
     if removed:
