@@ -159,12 +159,17 @@ def workspace(tmp_path) -> Path:
     write(resumable / ".hydra/config.yaml"), write(resumable / "checkpoints/last.ckpt", 70_000)
     running = ws / "outputs/train/2026-01-01/12-00-00"
     write(running / ".hydra/config.yaml", age_s=5), write(running / "train.log", age_s=5)
+    kept_last = ws / "outputs/train/2026-01-01/13-00-00"  # finished, last.ckpt kept with keep_last=true
+    write(kept_last / ".hydra/config.yaml"), write(kept_last / "test_predictions.csv")
+    write(kept_last / "checkpoints/last.ckpt", 70_000)
     sweep = ws / "multirun/table1/table1-20260101T000000"
     write(sweep / "multirun.yaml")
     for job in ("0", "1"):
         write(sweep / job / ".hydra/config.yaml"), write(sweep / job / "test_predictions.csv")
     cache = ws / "data/cache/samples"
     write(cache / "rec1490000000-0a94e2f8cefafe68.h5", 30_000)
+    write(cache / "rec1490000000-5.h5", 30_000, age_s=5)  # just prepared: a job may be about to read it
+    write(cache / "rec1490000000-4.h5.corrupt-20260101T000000-1234", 25_000)  # cache.set_aside's name
     write(cache / f".rec1490000000-1.{dead_pid()}-0123abcd.tmp.h5", 20_000)
     write(cache / f"rec1490000000-3.h5.tmp{dead_pid()}", 20_000)  # the cache writer's name before common's
     write(cache / f".rec1490000000-2.{os.getpid()}-0123abcd.tmp.h5", 20_000, age_s=0)  # its writer lives: this one
@@ -172,7 +177,8 @@ def workspace(tmp_path) -> Path:
     real = ws / "data/ddd17"
     write(real / "rec1487417411.hdf5", 10_000)
     (real / "manifest.csv").write_text("file,subset,seed,duration_s,config_hash\nrec1487417411.hdf5,day,,60,\n")
-    write(ws / "results/table1.md"), write(ws / "mlflow.db", 4000), write(ws / "mlartifacts/1/a/artifacts/x.csv")
+    write(ws / "results/table1.md"), write(ws / "mlflow.db", 4000), write(ws / "mlflow.db.lock", 0)
+    write(ws / "mlartifacts/synthetic/1/a/artifacts/x.csv")
     return ws
 
 
@@ -180,15 +186,23 @@ def files(folder: Path) -> set[str]:
     return {str(p.relative_to(folder)) for p in folder.rglob("*") if p.is_file()}
 
 
-def clean(ws: Path, *flags: str) -> list[str]:
-    out = subprocess.run(
-        [sys.executable, "-m", "evsteer.cli.clean", *flags, f"paths.root_dir={ws}"],
+def run_clean(ws: Path, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "evsteer.cli.clean", *args, f"paths.root_dir={ws}"],
         capture_output=True,
         text=True,
         timeout=120,
     )
+
+
+def clean(ws: Path, *args: str) -> list[str]:
+    out = run_clean(ws, *args)
     assert out.returncode == 0, out.stderr[-2000:]
     return out.stdout.splitlines()
+
+
+def kept_lines(lines: list[str]) -> list[str]:
+    return [line for line in lines if line.split()[0] == "kept"]
 
 
 def test_clean_dry_run_lists_what_and_how_many_bytes_and_removes_nothing(workspace):
@@ -196,14 +210,21 @@ def test_clean_dry_run_lists_what_and_how_many_bytes_and_removes_nothing(workspa
     lines = clean(workspace, "--dry-run")
     assert files(workspace) == before
     listed = {line.split()[-1] for line in lines if line.split()[0] != "kept" and "in all" not in line}
+    cache = workspace / "data/cache/samples"
     assert {
         str(workspace / "outputs/train/2026-01-01/10-00-00"),
         str(workspace / "multirun/table1/table1-20260101T000000"),  # the sweep as a whole
-        str(workspace / "data/cache/samples/rec1490000000-0a94e2f8cefafe68.h5"),
+        str(cache / "rec1490000000-0a94e2f8cefafe68.h5"),
     } <= listed
-    assert lines[-1] == "evsteer-clean: would remove 5 item(s), 0 MB (dry run)"
-    kept = [line for line in lines if line.split()[0] == "kept"]
-    assert len(kept) == 2 and "11-00-00 (can resume" in kept[0] and "12-00-00 (changed in the last 10" in kept[1]
+    damaged = [line for line in lines if line.endswith("rec1490000000-4.h5.corrupt-20260101T000000-1234")]
+    assert len(damaged) == 1 and "damaged cache set aside" in damaged[0]
+    assert "the best weights go with the run folder unless the run logged its model" in lines[-2]
+    assert lines[-1] == "evsteer-clean: would remove 6 item(s), 0 MB (dry run)"
+    kept = kept_lines(lines)
+    assert len(kept) == 4
+    assert f"{cache}/rec1490000000-5.h5 (changed in the last 10 minutes; --force removes it)" in kept[0]
+    assert "11-00-00 (holds last.ckpt" in kept[1] and "12-00-00 (changed in the last 10" in kept[2]
+    assert "13-00-00 (holds last.ckpt: it can resume, or keep_last kept it; --force removes it)" in kept[3]
 
 
 def test_clean_removes_what_can_be_regenerated_and_keeps_the_rest(workspace):
@@ -212,20 +233,52 @@ def test_clean_removes_what_can_be_regenerated_and_keeps_the_rest(workspace):
     assert not any(p.startswith(("outputs/train/2026-01-01/10-00-00", "multirun")) for p in left)
     assert "outputs/train/2026-01-01/11-00-00/checkpoints/last.ckpt" in left  # can still resume
     assert "outputs/train/2026-01-01/12-00-00/train.log" in left  # may be running
-    assert [p for p in left if p.startswith("data/cache")] == [
-        f"data/cache/samples/.rec1490000000-2.{os.getpid()}-0123abcd.tmp.h5"  # a live writer's
-    ]
-    assert {"results/table1.md", "mlflow.db", "data/ddd17/rec1487417411.hdf5"} <= left
+    assert "outputs/train/2026-01-01/13-00-00/checkpoints/last.ckpt" in left  # kept on purpose (keep_last)
+    assert sorted(p for p in left if p.startswith("data/cache")) == [
+        f"data/cache/samples/.rec1490000000-2.{os.getpid()}-0123abcd.tmp.h5",  # a live writer's
+        "data/cache/samples/rec1490000000-5.h5",  # recent: a job may be using it
+    ]  # the damaged cache set aside went
+    assert {"results/table1.md", "mlflow.db", "mlflow.db.lock", "data/ddd17/rec1487417411.hdf5"} <= left
     assert len([p for p in left if p.startswith("data/synthetic/tiny/rec")]) == 2  # datasets only with --data
 
 
 def test_clean_data_and_mlflow_only_when_asked_and_never_real_recordings(workspace):
-    lines = clean(workspace, "--data", "--mlflow", "--all-runs")
+    lines = clean(workspace, "--data", "--mlflow", "--force")
     left = files(workspace)
     assert not (workspace / "data/synthetic/tiny").exists() and not (workspace / "outputs/train/2026-01-01").exists()
     assert {"data/ddd17/rec1487417411.hdf5", "data/ddd17/manifest.csv", "results/table1.md"} <= left
-    assert "mlflow.db" not in left and not (workspace / "mlartifacts").exists()
-    assert lines[-1].startswith("evsteer-clean: removed ")
+    assert [p for p in left if p.startswith("data/cache")] == [
+        f"data/cache/samples/.rec1490000000-2.{os.getpid()}-0123abcd.tmp.h5"  # --force: even the recent cache
+    ]
+    assert not {"mlflow.db", "mlflow.db.lock"} & left and not (workspace / "mlartifacts").exists()
+    assert kept_lines(lines) == [] and lines[-1].startswith("evsteer-clean: removed ")
+
+
+def test_clean_mlflow_removes_the_configured_store_and_never_a_server(workspace):
+    store = workspace / "store"
+    write(store / "runs.db", 4000), write(store / "runs.db.lock", 0), write(store / "art/synthetic/1/x.csv")
+    clean(
+        workspace,
+        "--mlflow",
+        f"logger.tracking_uri=sqlite:///{store}/runs.db",
+        f"logger.artifact_location={store}/art/${{logger.experiment_name}}",
+    )
+    assert not store.exists() or files(store) == set()
+    assert {"mlflow.db", "mlflow.db.lock", "mlartifacts/synthetic/1/a/artifacts/x.csv"} <= files(workspace)
+    lines = clean(workspace, "--mlflow", "logger.tracking_uri=http://localhost:5000")
+    assert [line for line in kept_lines(lines) if "MLflow" in line] == [
+        f"{'kept':>9}  {'MLflow store':<12}  http://localhost:5000 (a server's store, not a SQLite file: "
+        "evsteer-clean never touches it)"
+    ]
+    assert {"mlflow.db", "mlflow.db.lock", "mlartifacts/synthetic/1/a/artifacts/x.csv"} <= files(workspace)
+
+
+def test_clean_with_a_bad_override_says_so_in_one_line_and_removes_nothing(workspace):
+    before = files(workspace)
+    out = run_clean(workspace, "preset=huge")
+    assert out.returncode == 2 and out.stdout == ""
+    assert out.stderr == "evsteer-clean: preset=huge: no such option; choose one of cpu, paper, smoke\n"
+    assert files(workspace) == before
 
 
 def test_evsteer_clean_is_a_console_script():

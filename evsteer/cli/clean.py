@@ -1,14 +1,17 @@
-"""evsteer-clean [--dry-run] [--data] [--mlflow] [--all-runs] [OVERRIDE ...]: remove what evsteer can make again.
+"""evsteer-clean [--dry-run] [--data] [--mlflow] [--force] [OVERRIDE ...]: remove what evsteer can make again.
 
     evsteer-clean --dry-run             # what would go, and how many bytes, without removing anything
-    evsteer-clean                       # sample caches, run folders (outputs/, multirun/), stale temporaries
+    evsteer-clean                       # sample caches, damaged caches set aside, run folders, stale temporaries
     evsteer-clean --data                # also the synthetic datasets (evsteer-synth makes them again)
     evsteer-clean paths.root_dir=/ws    # another workspace (the overrides compose the train config's paths)
 
-Run folders that can still resume (a last checkpoint, not finished) or that changed in the last 10 minutes (a job
-may be running) stay, unless ``--all-runs``. ``results/`` always stays; the MLflow store (``mlflow.db``,
-``mlartifacts/``) only goes with ``--mlflow``, and datasets only with ``--data``, and then only the synthetic ones
-evsteer's manifest vouches for (real DDD17 recordings cannot be made again).
+A run folder (outputs/, multirun/) holds the run's best weights: they go with it, unless the run logged its model
+into the MLflow store (logger.log_model=true). Run folders holding a last.ckpt (a run that can resume, or one kept on
+purpose with callbacks.slim_checkpoints.keep_last=true), and run folders and sample caches changed in the last 10
+minutes (a job may be using them) stay, unless --force. results/ always stays. The MLflow store of
+logger.tracking_uri (the SQLite file, its lock and the artifact folder of logger.artifact_location) goes only with
+--mlflow; a server's store (http://...) is never touched. Datasets go only with --data, and then only the synthetic
+ones evsteer's manifest vouches for (real DDD17 recordings cannot be made again).
 """
 
 from __future__ import annotations
@@ -17,16 +20,23 @@ import argparse
 import shutil
 import sys
 import time
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
-from evsteer.common import format_bytes, writer_gone
+from omegaconf import DictConfig, OmegaConf
+from omegaconf.errors import OmegaConfBaseException
+
+from evsteer.common import format_bytes, leftover_temporaries, writer_gone
 from evsteer.data.manifest import ManifestError, read_manifest
 from evsteer.data.synthetic.recording import recording_name
+from evsteer.errors import COMPOSITION_ERRORS, USAGE_ERROR, one_line, traceback_wanted
 from evsteer.tables.spec import compose_train
 
-ACTIVE_S = 600.0  # a run folder changed this recently may belong to a running job
+ACTIVE_S = 600.0  # a run folder or cache changed this recently may belong to a running job
+SQLITE_SIDE_FILES = ("-journal", "-wal", "-shm")  # SQLite's own files beside a database: a new one would take them
+PER_EXPERIMENT = "/${logger.experiment_name}"  # an artifact_location ending so is one folder per experiment
+FORCE_HINT = "--force removes it"
 
 
 @dataclass(frozen=True)
@@ -38,60 +48,99 @@ class Item:
     size: int
 
 
+@dataclass(frozen=True)
+class Kept:
+    """One thing of a kind that goes which stays (a path, or a store's URI), and why."""
+
+    where: str
+    kind: str
+    why: str
+
+
+@dataclass(frozen=True)
+class Workspace:
+    """The folders and the MLflow store that the train config composes to."""
+
+    root: Path
+    data: Path
+    cache: Path
+    logger: DictConfig
+
+
 def tree_bytes(path: Path) -> int:
+    """The bytes of a file, or of every file under a folder (links counted as themselves, never followed)."""
     if path.is_file() or path.is_symlink():
         return path.lstat().st_size
     return sum(p.lstat().st_size for p in path.rglob("*") if p.is_file() or p.is_symlink())
 
 
-def stale_temporaries(folder: Path) -> Iterator[Path]:
-    """Temporary files under ``folder`` (``atomic_path``'s, and the ``<name>.tmp<pid>`` of earlier cache writers)
-    whose writing process is gone (``common.writer_gone``: when in doubt, kept)."""
-    if folder.is_dir():
-        for pattern in (".*.tmp*", "*.tmp[0-9]*"):
-            yield from (path for path in folder.rglob(pattern) if path.is_file() and writer_gone(path))
+def stale_temporaries(folder: Path) -> list[Path]:
+    """The writers' temporary files under ``folder`` whose writing process is gone (``common.writer_gone``: when in
+    doubt, kept)."""
+    return [path for path in leftover_temporaries(folder, recursive=True) if writer_gone(path)]
 
 
-def run_folders(top: Path) -> Iterator[Path]:
+def run_folders(top: Path) -> list[Path]:
     """Hydra job folders (those with ``.hydra/``) under ``top``."""
-    if top.is_dir():
-        yield from sorted(p.parent for p in top.rglob(".hydra") if p.is_dir())
+    return sorted(p.parent for p in top.rglob(".hydra") if p.is_dir()) if top.is_dir() else []
 
 
-def kept_reason(run: Path, now: float) -> str | None:
-    """Why a run folder stays: it can still resume, or a job may be writing it; None if it can go."""
-    if (run / "test_predictions.csv").is_file():
-        return None  # finished and tested: its metrics and artifacts are in the MLflow store
-    if any(run.rglob("last.ckpt")):
-        return "can resume"
-    if any(p.stat().st_mtime > now - ACTIVE_S for p in run.rglob("*") if p.is_file()):
+def changed_since(path: Path, since: float) -> bool:
+    """Whether ``path``, or a file under it, was written after ``since`` or vanished while looked at (its job is
+    at work)."""
+    for file in [path, *path.rglob("*")] if path.is_dir() else [path]:
+        try:
+            if file.is_file() and file.stat().st_mtime > since:
+                return True
+        except FileNotFoundError:
+            return True
+    return False
+
+
+def kept_reason(path: Path, now: float) -> str | None:
+    """Why a run folder or cache stays: a ``last.ckpt`` (the run can resume, or it was kept on purpose), or a recent
+    change (a job may be using it); None if it can go."""
+    if path.is_dir() and any(path.rglob("last.ckpt")):
+        return "holds last.ckpt: it can resume, or keep_last kept it"
+    if changed_since(path, now - ACTIVE_S):
         return "changed in the last 10 minutes"
     return None
 
 
-def runs_to_remove(root: Path, all_runs: bool) -> tuple[list[Item], list[tuple[Path, str]]]:
-    """The run folders under outputs/ and multirun/ that go, and those that stay with the reason; a sweep's folder
-    (``multirun.yaml`` beside its runs) whose runs all go, goes as a whole."""
-    now, removed, kept = time.time(), [], []
-    for top in (root / "outputs", root / "multirun"):
-        for run in run_folders(top):
-            reason = None if all_runs else kept_reason(run, now)
-            if reason:
-                kept.append((run, reason))
-            else:
-                removed.append(run)
-    staying = {parent for run, _ in kept for parent in run.parents}
+def split_guarded(paths: Iterable[Path], kind: str, now: float, force: bool) -> tuple[list[Path], list[Kept]]:
+    """The paths that go, and those that stay with the reason (none stays with ``force``)."""
+    going, kept = [], []
+    for path in paths:
+        reason = None if force else kept_reason(path, now)
+        if reason:
+            kept.append(Kept(str(path), kind, f"{reason}; {FORCE_HINT}"))
+        else:
+            going.append(path)
+    return going, kept
+
+
+def runs_to_remove(root: Path, now: float, force: bool) -> tuple[list[Item], list[Kept]]:
+    """The run folders under outputs/ and multirun/ that go, and those that stay; a sweep's folder (``multirun.yaml``
+    beside its runs) whose runs all go, goes as a whole."""
+    runs = [run for top in (root / "outputs", root / "multirun") for run in run_folders(top)]
+    removed, kept = split_guarded(runs, "run folder", now, force)
+    staying = {parent for k in kept for parent in Path(k.where).parents}
     sweeps = {run.parent for run in removed if (run.parent / "multirun.yaml").is_file() and run.parent not in staying}
     folders = sorted(sweeps) + [run for run in removed if run.parent not in sweeps]
     return [Item(folder, "run folder", tree_bytes(folder)) for folder in folders], kept
 
 
-def sample_caches(cache_dir: Path) -> list[Item]:
-    """The sample cache files (``*.h5``) in the preparation's cache folder."""
-    if not cache_dir.is_dir():
-        return []
+def sample_caches(cache_dir: Path, now: float, force: bool) -> tuple[list[Item], list[Kept]]:
+    """The sample cache files (``*.h5``) in the preparation's cache folder that go, and those that stay."""
     caches = [p for p in sorted(cache_dir.glob("*.h5")) if not p.name.startswith(".")]  # not a writer's temporary
-    return [Item(p, "sample cache", p.stat().st_size) for p in caches]
+    going, kept = split_guarded(caches, "sample cache", now, force)
+    return [Item(p, "sample cache", p.stat().st_size) for p in going], kept
+
+
+def damaged_caches(cache_dir: Path) -> list[Item]:
+    """The caches that a preparation found damaged and set aside (``cache.set_aside``: ``<name>.corrupt-...``)."""
+    aside = [p for p in sorted(cache_dir.glob("*.h5.corrupt-*")) if p.is_file()]
+    return [Item(p, "damaged cache set aside", p.stat().st_size) for p in aside]
 
 
 def synthetic_files(manifest: Path) -> list[Path] | None:
@@ -128,26 +177,55 @@ def synthetic_datasets(data_dir: Path, skip: Path) -> list[Item]:
     return items
 
 
-def mlflow_store(root: Path) -> list[Item]:
-    paths = [root / "mlflow.db", root / "mlartifacts"]
-    return [Item(p, "MLflow store", tree_bytes(p)) for p in paths if p.exists()]
+def artifact_folder(logger: DictConfig) -> Path | None:
+    """Where the store's artifacts are: ``logger.artifact_location``, or the folder above it where the config
+    gives one folder per experiment (``.../${logger.experiment_name}``, as by default); None where it is not set
+    (the store's own default place) or a URI (``s3://``, ``file://``: not a folder of this workspace's)."""
+    location = logger.artifact_location
+    if location is None or "://" in str(location):
+        return None
+    raw = str(OmegaConf.to_container(logger, resolve=False)["artifact_location"])
+    return Path(location).parent if raw.endswith(PER_EXPERIMENT) else Path(location)
 
 
-def plan(cfg_paths: dict[str, Path], data: bool, mlflow: bool, all_runs: bool) -> tuple[list[Item], list]:
-    """What goes, and the run folders that stay (with why)."""
-    root, data_dir, cache_dir = cfg_paths["root"], cfg_paths["data"], cfg_paths["cache"]
-    runs, kept = runs_to_remove(root, all_runs)
-    items = sample_caches(cache_dir) + runs
-    temporaries = {p for folder in (data_dir, cache_dir) for p in stale_temporaries(folder)}
+def mlflow_store(ws: Workspace) -> tuple[list[Item], list[Kept]]:
+    """The MLflow store of ``logger.tracking_uri`` where it is a SQLite file: the file, its lock, SQLite's side
+    files and the artifact folder; a store that is no SQLite file (a server's) stays, never touched here, and so
+    does an artifact folder that holds the workspace itself."""
+    from evsteer.training.store import lock_file, sqlite_file  # mlflow (seconds to import) only with --mlflow
+
+    uri, kind = str(ws.logger.tracking_uri), "MLflow store"
+    database = sqlite_file(uri)
+    if database is None:
+        return [], [Kept(uri, kind, "a server's store, not a SQLite file: evsteer-clean never touches it")]
+    paths = [database, lock_file(database), *(database.with_name(database.name + s) for s in SQLITE_SIDE_FILES)]
+    kept = []
+    artifacts = artifact_folder(ws.logger)
+    if artifacts is not None and ws.root.resolve().is_relative_to(artifacts.resolve()):
+        kept.append(Kept(str(artifacts), kind, "the artifact folder holds the workspace: remove its artifacts by hand"))
+    elif artifacts is not None:
+        paths.append(artifacts)
+    return [Item(p, kind, tree_bytes(p)) for p in paths if p.exists() or p.is_symlink()], kept
+
+
+def plan(ws: Workspace, data: bool, mlflow: bool, force: bool) -> tuple[list[Item], list[Kept]]:
+    """What goes, and what of those kinds stays (with why)."""
+    now = time.time()
+    caches, kept = sample_caches(ws.cache, now, force)
+    runs, kept_runs = runs_to_remove(ws.root, now, force)
+    items, kept = caches + damaged_caches(ws.cache) + runs, kept + kept_runs
+    temporaries = {p for folder in (ws.data, ws.cache) for p in stale_temporaries(folder)}
     items += [Item(p, "stale temporary", p.stat().st_size) for p in sorted(temporaries)]
     if data:
-        items += synthetic_datasets(data_dir, cache_dir)
+        items += synthetic_datasets(ws.data, ws.cache)
     if mlflow:
-        items += mlflow_store(root)
+        store, kept_store = mlflow_store(ws)
+        items, kept = items + store, kept + kept_store
     return items, kept
 
 
 def remove(items: Iterable[Item]) -> None:
+    """Remove each item's file or folder (a link as itself, never what it points to)."""
     for item in items:
         if item.path.is_dir() and not item.path.is_symlink():
             shutil.rmtree(item.path)
@@ -163,45 +241,70 @@ def remove_empty_folders(tops: Iterable[Path], datasets: Iterable[Path]) -> None
             folder.rmdir()
 
 
-def workspace(overrides: list[str]) -> dict[str, Path]:
-    """The workspace, data and sample-cache folders the train config composes to with these overrides."""
+def workspace(overrides: list[str]) -> Workspace:
+    """The workspace, data and sample-cache folders and the logger the train config composes to with these
+    overrides."""
     cfg = compose_train(overrides)
-    return {
-        "root": Path(cfg.paths.root_dir),
-        "data": Path(cfg.paths.data_dir),
-        "cache": Path(cfg.preparation.cache_dir),
-    }
+    return Workspace(
+        root=Path(cfg.paths.root_dir),
+        data=Path(cfg.paths.data_dir),
+        cache=Path(cfg.preparation.cache_dir),
+        logger=cfg.logger,
+    )
 
 
-def report(items: list[Item], kept: list, dry_run: bool) -> list[str]:
-    """A line per item and per run folder kept, a total per kind, and the grand total."""
+def report(items: list[Item], kept: list[Kept], dry_run: bool) -> list[str]:
+    """A line per item and per thing kept, a total per kind, and the grand total; a dry run that would remove run
+    folders says that their best weights go with them."""
     verb = "would remove" if dry_run else "removed"
-    lines = [f"{format_bytes(i.size):>9}  {i.kind:<17}  {i.path}" for i in items]
-    lines += [f"{'kept':>9}  {'run folder':<17}  {run} ({why}; --all-runs removes it)" for run, why in kept]
+    width = max([len(i.kind) for i in items] + [len(k.kind) for k in kept] + [12])
+    lines = [f"{format_bytes(i.size):>9}  {i.kind:<{width}}  {i.path}" for i in items]
+    lines += [f"{'kept':>9}  {k.kind:<{width}}  {k.where} ({k.why})" for k in kept]
     for kind in dict.fromkeys(i.kind for i in items):
         of_kind = [i for i in items if i.kind == kind]
-        lines.append(f"{format_bytes(sum(i.size for i in of_kind)):>9}  {kind:<17}  {len(of_kind)} in all")
+        lines.append(f"{format_bytes(sum(i.size for i in of_kind)):>9}  {kind:<{width}}  {len(of_kind)} in all")
+    if dry_run and any(i.kind == "run folder" for i in items):
+        lines.append("the best weights go with the run folder unless the run logged its model (logger.log_model=true)")
     total = format_bytes(sum(i.size for i in items))
     lines.append(f"evsteer-clean: {verb} {len(items)} item(s), {total}" + (" (dry run)" if dry_run else ""))
     return lines
 
 
 def main(argv: list[str] | None = None) -> int:
+    summary, _, details = __doc__.partition("\n\n")
     parser = argparse.ArgumentParser(
-        prog="evsteer-clean", description=__doc__.split("\n\n")[0], formatter_class=argparse.RawTextHelpFormatter
+        prog="evsteer-clean", description=summary, epilog=details, formatter_class=argparse.RawTextHelpFormatter
     )
-    parser.add_argument("--dry-run", action="store_true", help="list what would go and its bytes; remove nothing")
+    parser.add_argument(
+        "--dry-run",
+        action="store_true",
+        help="list what would go and its bytes; remove nothing (the best weights go with the run folder unless the "
+        "run logged its model)",
+    )
     parser.add_argument("--data", action="store_true", help="also remove the synthetic datasets")
-    parser.add_argument("--mlflow", action="store_true", help="also remove the MLflow store (mlflow.db, mlartifacts/)")
-    parser.add_argument("--all-runs", action="store_true", help="also run folders that can resume or are recent")
+    parser.add_argument(
+        "--mlflow", action="store_true", help="also remove the MLflow store if a SQLite file (never a server's)"
+    )
+    parser.add_argument(
+        "--force",
+        action="store_true",
+        help="also what a job may be using or can resume from: run folders holding last.ckpt, and run folders and "
+        "caches changed in the last 10 minutes",
+    )
     parser.add_argument("overrides", nargs="*", help="train-config overrides for the paths, e.g. paths.root_dir=DIR")
     args = parser.parse_args(argv)
-    folders = workspace(args.overrides)
-    items, kept = plan(folders, args.data, args.mlflow, args.all_runs)
+    try:
+        ws = workspace(args.overrides)
+    except (*COMPOSITION_ERRORS, OmegaConfBaseException) as exc:  # preset=huge, a malformed override
+        if traceback_wanted():
+            raise
+        print(f"evsteer-clean: {one_line(exc)}", file=sys.stderr)
+        return USAGE_ERROR
+    items, kept = plan(ws, args.data, args.mlflow, args.force)
     if not args.dry_run:
         remove(items)
         datasets = {i.path.parent for i in items if i.kind == "synthetic dataset"}
-        remove_empty_folders([folders["root"] / "outputs", folders["root"] / "multirun"], datasets)
+        remove_empty_folders([ws.root / "outputs", ws.root / "multirun"], datasets)
     print("\n".join(report(items, kept, args.dry_run)))
     return 0
 
