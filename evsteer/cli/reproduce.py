@@ -35,9 +35,9 @@ from evsteer.common import NO_SPACE_CHECK, DiskSpaceError, check_free_space, lau
 from evsteer.data.synthetic import SyntheticDataset
 from evsteer.errors import one_line
 from evsteer.models.resnet import ImageNetWeightsError, load_imagenet_state_dict
-from evsteer.tables.estimate import Estimate, estimate, format_duration, sweep_jobs
+from evsteer.tables.estimate import Estimate, estimate, format_duration
 from evsteer.tables.render import table_lines, title
-from evsteer.tables.spec import compose_job, compose_train, table_names
+from evsteer.tables.spec import compose_train, table_names
 
 FORCE = "--force"
 NO_SPACE_CHECK_FLAG = "--no-space-check"
@@ -135,21 +135,20 @@ def synthetic_bytes(cfgs: list[DictConfig]) -> dict[str, int]:
     return needs
 
 
-def sweep_needs(args: list[str], guess: Estimate, sweep_dir: Path) -> dict[str, int]:
-    """Folder -> about how many bytes the sweep ``evsteer-train ARGS`` writes there: the kept checkpoints of the runs
-    to train (twice with ``logger.log_model``), the checkpoints of the largest while it trains, and for synthetic
-    data the recordings still to make and the sample caches."""
+def sweep_needs(guess: Estimate, sweep_dir: Path) -> dict[str, int]:
+    """Folder -> about how many bytes the sweep that ``guess`` estimates writes there: the kept checkpoints of the
+    runs to train (twice with ``logger.log_model``), the checkpoints of the largest while it trains, and for
+    synthetic data the recordings still to make and the sample caches."""
     if not guess.to_train:
         return {}
-    cfgs = [compose_job(job) for job in sweep_jobs(args)]
     weights = {}
-    for cfg in cfgs:
+    for cfg in guess.configs:
         if cfg.model.name not in weights:
             weights[cfg.model.name] = weights_bytes(cfg)
-    copies = 2 if cfgs[0].logger.log_model else 1
+    copies = 2 if guess.configs[0].logger.log_model else 1
     kept = sum(n * weights[model] * copies for (model, _), n in guess.to_train.items())
     largest = max(weights[model] for model, _ in guess.to_train)
-    return {str(sweep_dir): kept + (CHECKPOINTS_WHILE_TRAINING - 1) * largest, **synthetic_bytes(cfgs)}
+    return {str(sweep_dir): kept + (CHECKPOINTS_WHILE_TRAINING - 1) * largest, **synthetic_bytes(guess.configs)}
 
 
 def weights_warnings(fallback_weights: dict[str, str | None]) -> list[str]:
@@ -178,7 +177,7 @@ def reproduce(table: str, overrides: list[str], command: str, force: bool) -> in
     ]
     guess = estimate(uri, args)
     print(f"evsteer-reproduce: {table} estimate: {guess.describe()}", flush=True)
-    check_free_space(sweep_needs(args, guess, root / "multirun"), f"the sweep of {table}", NO_SPACE_CHECK_FLAG)
+    check_free_space(sweep_needs(guess, root / "multirun"), f"the sweep of {table}", NO_SPACE_CHECK_FLAG)
     for line in weights_warnings(guess.fallback_weights):
         print(line, file=sys.stderr, flush=True)
     print(f"evsteer-reproduce: sweep {sweep_id}: evsteer-train {shlex.join(args)}", flush=True)

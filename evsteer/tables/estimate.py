@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from mlflow.tracking import MlflowClient
+from omegaconf import DictConfig
 
 from evsteer.tables.spec import compose_job, compose_train
 from evsteer.training.store import create_store
@@ -67,6 +68,7 @@ class Estimate:
     per_run: dict[tuple[str, str], tuple[float | None, str]]  # seconds (None: unknown) and where they come from
     fallback_weights: dict[str, str | None] = field(default_factory=dict)  # arch -> init.weights_path, of the jobs
     # that ask for ImageNet weights with init.fallback=random
+    configs: list[DictConfig] = field(default_factory=list, repr=False)  # each job's composed config, in job order
 
     @property
     def seconds(self) -> float:
@@ -138,12 +140,12 @@ def estimate(tracking_uri: str, args: Sequence[str]) -> Estimate:
     jobs = sweep_jobs(args)
     to_train: Counter[tuple[str, str]] = Counter()
     fallback_weights: dict[str, str | None] = {}
-    for job in jobs:
-        cfg = compose_job(job)
+    configs = [compose_job(job) for job in jobs]
+    for cfg in configs:
         tags = run_tags(cfg)
         if not experiments or not trained(client, experiments, tags["config_hash"]):
             to_train[(tags["model"], tags["preset"])] += 1
         if cfg.init.pretrained and cfg.init.get("fallback") == "random":
             fallback_weights.setdefault(cfg.model.net.arch, cfg.init.weights_path)
     per_run = {key: run_seconds(client, experiments, *key) for key in to_train}
-    return Estimate(len(jobs), to_train, per_run, fallback_weights)
+    return Estimate(len(jobs), to_train, per_run, fallback_weights, configs)

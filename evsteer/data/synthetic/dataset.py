@@ -142,8 +142,7 @@ class SyntheticDataset(ManifestDataset):
     def missing(self, subsets: Sequence[str] | None = None, force: bool = False) -> list[Job]:
         """The planned recordings of ``subsets`` (default: all) that are to be made: missing or made with another
         config (``force``: all)."""
-        done = set() if force else {e.file.name for e in self._valid_entries()}
-        return [j for j in self.plan(subsets) if j.file not in done]
+        return _to_make(self.plan(subsets), [] if force else self._valid_entries())
 
     def check_space(self, todo: Sequence[Job]) -> None:
         """Refuse to make ``todo`` where ``root``'s disk lacks their estimated bytes (those they replace count as
@@ -160,7 +159,7 @@ class SyntheticDataset(ManifestDataset):
         jobs = self.plan(subsets)
         n_jobs = resolve_n_jobs(self.n_jobs, "dataset.n_jobs")
         valid = self._valid_entries()
-        todo = self.missing(subsets, force)
+        todo = _to_make(jobs, [] if force else valid)
         done = {j.file for j in jobs} - {j.file for j in todo}
         if preview:
             for job in jobs:
@@ -191,6 +190,12 @@ class SyntheticDataset(ManifestDataset):
     def manifest_path(self, subsets: Sequence[str] | None = None) -> Path:
         """The manifest, after making the recordings of ``subsets`` (default: all) that are missing or stale."""
         return self.generate(subsets)
+
+
+def _to_make(jobs: Sequence[Job], valid: Sequence[ManifestEntry]) -> list[Job]:
+    """The ``jobs`` whose recording is not among the ``valid`` manifest entries."""
+    done = {e.file.name for e in valid}
+    return [j for j in jobs if j.file not in done]
 
 
 def _make(work: tuple[Path, Job, Condition, int, bool]) -> str:
