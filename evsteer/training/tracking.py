@@ -21,7 +21,6 @@ from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-import psutil
 from hydra.experimental.callback import Callback
 from hydra.utils import get_class
 from mlflow.entities import RunTag
@@ -196,8 +195,8 @@ def non_finite(metrics: Mapping[str, float]) -> list[str]:
 def process_tags() -> dict[str, str]:
     """This process as run tags (``host``, ``pid`` and its start time ``pid_started``), so that a later start can
     tell a run whose process died (or whose pid now belongs to another process) from one still running."""
-    me = psutil.Process()
-    return {"host": socket.gethostname(), "pid": str(me.pid), "pid_started": repr(me.create_time())}
+    pid = os.getpid()
+    return {"host": socket.gethostname(), "pid": str(pid), "pid_started": repr(process_start_time(pid))}
 
 
 def process_alive(pid: int, started: float) -> bool:
