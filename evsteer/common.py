@@ -1,5 +1,6 @@
-"""Mechanics every layer shares: the sensor geometry, one ``n_jobs`` rule with a parallel map, atomic writes and
-stable hashes. It imports nothing else of the package, so any module may use it."""
+"""Mechanics every layer shares: the sensor geometry, one ``n_jobs`` rule with a parallel map, atomic writes, the
+locks that make a shared product once, and stable hashes. It imports nothing else of the package, so any module may
+use it."""
 
 from __future__ import annotations
 
@@ -20,11 +21,12 @@ import threading
 import time
 from collections.abc import Callable, Iterator, Mapping, MutableMapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 from pathlib import Path
 from typing import Any, TypeVar
 
 import psutil
+from filelock import FileLock, Timeout
 from tqdm import tqdm
 
 SENSOR_HEIGHT = 260  # DAVIS346: pixel rows ...
@@ -33,6 +35,8 @@ LOG_BAR_INTERVAL_S = 30.0  # tqdm's mininterval where stderr is no terminal (a l
 PR_SET_PDEATHSIG = 1  # prctl option (linux/prctl.h): the signal this process gets when its parent thread exits
 PARENT_POLL_S = 1.0  # where there is no prctl: how often a worker looks whether its parent is still there
 LAUNCHER_PID = "EVSTEER_LAUNCHER_PID"  # the pid of the process a child dies with (die_with_launcher)
+LOCKS_DIR = ".locks"  # the folder, beside the products, of the locks that ``make_once`` takes
+LOCK_TIMEOUT = "EVSTEER_LOCK_TIMEOUT_S"  # seconds a job waits for another job's product; unset: as long as it takes
 NO_SPACE_CHECK = "EVSTEER_NO_SPACE_CHECK"  # =1: start even where the disk seems to lack the bytes a job will write
 START_TIME_SLACK_S = 2.0  # process start times are only as exact as the boot time the kernel gives (whole seconds)
 # the writer's pid in a ``temporary_path`` name, or in the ``<name>.tmp<pid>`` of the cache writer before it
@@ -42,6 +46,7 @@ log = logging.getLogger(__name__)
 
 Job = TypeVar("Job")
 Result = TypeVar("Result")
+Item = TypeVar("Item")
 
 
 def resolve_n_jobs(value: int | str, what: str = "n_jobs") -> int:
@@ -268,3 +273,107 @@ def remove_stale_temporaries(folder: str | os.PathLike, pattern: str = "*") -> l
     if removed:
         log.info("removed %d temporary file(s) of killed writers in %s", len(removed), folder)
     return removed
+
+
+class LockTimeoutError(TimeoutError):
+    """A job waited ``EVSTEER_LOCK_TIMEOUT_S`` for another job's product in vain; the message names the lock."""
+
+
+def lock_path(product: str | os.PathLike) -> Path:
+    """The lock file of ``product``: ``<folder>/.locks/<name>.lock``, out of the way of globs for the products
+    and of the temporaries' names, and in the product's own folder (so on its file system)."""
+    product = Path(product)
+    return product.parent / LOCKS_DIR / f"{product.name}.lock"
+
+
+def lock_timeout() -> float:
+    """Seconds to wait for a lock (``EVSTEER_LOCK_TIMEOUT_S``; -1, the default, waits as long as it takes)."""
+    value = os.environ.get(LOCK_TIMEOUT, "-1")
+    try:
+        return float(value)
+    except ValueError:
+        raise ValueError(
+            f"{LOCK_TIMEOUT}={value!r}: not a number of seconds (unset it to wait as long as it takes)"
+        ) from None
+
+
+def product_lock(product: str | os.PathLike) -> FileLock:
+    """The lock of ``product`` (not yet taken): an ``fcntl.flock`` lock, which the kernel releases when its holder
+    dies, however. No soft fallback where the file system lacks flock: a lock file that outlives a killed holder
+    would block every later job, so such a file system is an error (``acquire``)."""
+    path = lock_path(product)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return FileLock(path, fallback_to_soft=False)
+
+
+def _take_if_free(lock: FileLock) -> bool:
+    try:
+        lock.acquire(blocking=False)
+    except Timeout:
+        return False
+    return True
+
+
+def acquire(lock: FileLock, product: str | os.PathLike) -> None:
+    """Take ``lock`` of ``product``, saying so in the log when another job holds it and the wait begins."""
+    if _take_if_free(lock):
+        return
+    log.info("waiting for %s: another job is making it (lock %s)", product, lock.lock_file)
+    timeout = lock_timeout()
+    try:
+        lock.acquire(timeout=timeout)
+    except Timeout:
+        raise LockTimeoutError(
+            f"{lock.lock_file}: another job held the lock of {product} for more than {LOCK_TIMEOUT}={timeout:g} s; "
+            f"if that job is stuck, stop it (its lock is released when it ends), or raise {LOCK_TIMEOUT}"
+        ) from None
+
+
+@contextmanager
+def locked(product: str | os.PathLike) -> Iterator[None]:
+    """Hold the lock of ``product`` for the block (waiting for another job's hold to end)."""
+    lock = product_lock(product)
+    acquire(lock, product)
+    try:
+        yield
+    finally:
+        lock.release()
+
+
+def make_once(
+    items: Sequence[Item],
+    product: Callable[[Item], Path],
+    missing: Callable[[Sequence[Item]], list[Item]],
+    make: Callable[[list[Item]], Result],
+) -> list[Result]:
+    """Make the products of ``items`` that are ``missing``, each once however many jobs want it at the same time.
+
+    Each product has a lock (``lock_path``). This job takes the free ones at once, asks ``missing`` again under
+    them (another job may have made one since the caller looked) and makes those in one ``make`` call, so that
+    ``make`` may run them in parallel; then it waits for the products other jobs hold, in the order of their lock
+    paths (two jobs never wait for each other), and makes what their holders left missing (a holder that failed or
+    died: the kernel releases its locks). Only ``make`` may take another lock, one that nothing holds while it
+    waits (the manifest's). Returns the results of the ``make`` calls that ran (none, one or two)."""
+    locks = [product_lock(product(item)) for item in items]
+    taken = [_take_if_free(lock) for lock in locks]
+    results = []
+    try:
+        results += _make_missing([item for item, got in zip(items, taken) if got], missing, make)
+    finally:
+        for lock, got in zip(locks, taken):
+            if got:
+                lock.release()
+    busy = sorted(
+        ((item, lock) for item, lock, got in zip(items, locks, taken) if not got), key=lambda pair: pair[1].lock_file
+    )
+    with ExitStack() as held:
+        for item, lock in busy:
+            acquire(lock, product(item))
+            held.callback(lock.release)
+        results += _make_missing([item for item, _ in busy], missing, make)
+    return results
+
+
+def _make_missing(items: list[Item], missing: Callable[[Sequence[Item]], list[Item]], make: Callable) -> list:
+    todo = missing(items) if items else []
+    return [make(todo)] if todo else []

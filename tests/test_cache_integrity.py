@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from prepare_helpers import compose_cfg, prepare_config, write_dataset
 
-from evsteer.common import host_tag, remove_stale_temporaries
+from evsteer.common import LOCKS_DIR, host_tag, remove_stale_temporaries
 from evsteer.data.cache import INTEGRITY_ATTR, cache_damage
 
 WRITER = """import sys, time
@@ -100,7 +100,7 @@ def test_sound_cache_is_verified_and_reused(prepared, caplog):
     with caplog.at_level(logging.WARNING):
         again = prepare_config(compose_cfg(manifest, cache_dir))
     assert not again.info["prepared_now"] and cache.stat().st_mtime_ns == mtime
-    assert sorted(p.name for p in cache_dir.iterdir()) == [cache.name] and not caplog.records
+    assert sorted(p.name for p in cache_dir.iterdir() if p.name != LOCKS_DIR) == [cache.name] and not caplog.records
 
 
 def start_writer(target: Path) -> tuple[subprocess.Popen, Path]:

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from prepare_helpers import compose_cfg, prepare_config, write_drive
 
+from evsteer.common import LOCKS_DIR
 from evsteer.data.cache import INTEGRITY_ATTR, index_digest
 from evsteer.data.ddd17 import RecordingError
 from evsteer.data.manifest import ManifestEntry, write_manifest
@@ -45,7 +46,7 @@ def test_recording_without_events_is_refused_and_named(tmp_path):
     cache_dir = tmp_path / "cache"
     with pytest.raises(RecordingError, match=re.escape(str(silent)) + ".*no polarity events"):
         prepare_config(compose_cfg(manifest, cache_dir))
-    assert not any(silent.stem in p.name for p in cache_dir.iterdir())  # no cache, no temporary left
+    assert not any(silent.stem in p.name for p in cache_dir.iterdir() if p.name != LOCKS_DIR)  # no cache, no temporary
 
 
 @pytest.mark.parametrize("bad", [np.nan, np.inf])

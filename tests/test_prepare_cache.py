@@ -12,6 +12,7 @@ import pytest
 from prepare_helpers import compose_cfg, prepare_config, write_dataset, write_drive
 
 import evsteer.data.representations.event_counts as event_counts
+from evsteer.common import LOCKS_DIR
 from evsteer.data.ddd17 import Recording, RecordingError
 from evsteer.data.manifest import ManifestEntry, ManifestError, write_manifest
 from evsteer.data.prepare import PreparationError
@@ -24,7 +25,7 @@ def dataset(tmp_path):
 
 
 def cache_files(cache: Path) -> dict[str, int]:
-    return {p.name: p.stat().st_mtime_ns for p in cache.iterdir()}
+    return {p.name: p.stat().st_mtime_ns for p in cache.iterdir() if p.name != LOCKS_DIR}  # the locks: common.make_once
 
 
 def test_unchanged_config_reuses_changed_config_adds(dataset):

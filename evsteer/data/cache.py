@@ -7,6 +7,9 @@ removed by the training filters stay readable.
 
 Each file is sealed last with a SHA-256 of its layout and index arrays (``INTEGRITY_ATTR``): a file that does not
 open, lacks the seal or fails it is named in a warning, moved aside (never deleted) and prepared again.
+
+Parallel jobs that need the same cache prepare it once (``common.make_once``: a lock per cache file, in
+``<cache_dir>/.locks/``); the others wait for it and read it.
 """
 
 from __future__ import annotations
@@ -24,7 +27,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from evsteer.common import atomic_path, parallel_map, remove_stale_temporaries
+from evsteer.common import atomic_path, make_once, parallel_map, remove_stale_temporaries
 from evsteer.data.ddd17 import Recording, RecordingError
 from evsteer.data.labels import window_labels
 from evsteer.data.representations import Representation
@@ -209,6 +212,27 @@ def _prepare_job(args: tuple) -> dict[str, float]:
     return prepare_recording(*args)
 
 
+def _unusable(todo: Sequence[tuple]) -> list[tuple]:
+    """The preparation jobs whose cache (``job[3]``) is not there and sound, asked again under their locks."""
+    return [job for job in todo if not _usable(job[3])]
+
+
+def _prepare_all(todo: list[tuple], n_jobs: int | str, desc: str) -> dict[str, float]:
+    """Prepare the caches of ``todo`` in ``n_jobs`` processes; the summed stage timings."""
+    for job in todo:
+        log.info("preparing %s", job[3])
+    return _summed(parallel_map(_prepare_job, todo, n_jobs, desc=desc, unit="rec"))
+
+
+def _summed(timings: Sequence[dict[str, float]]) -> dict[str, float]:
+    """The stage timings added up, stage by stage."""
+    totals: dict[str, float] = defaultdict(float)
+    for timing in timings:
+        for k, v in timing.items():
+            totals[k] += v
+    return dict(totals)
+
+
 def ensure_caches(
     files: list[Path],
     spec: RecordingSpec,
@@ -220,8 +244,9 @@ def ensure_caches(
     """Cache file of each recording, preparing the missing ones (``n_jobs`` processes, -1 all cores);
     ``rotate180[i]`` reads recording i rotated by 180 degrees (none by default).
 
-    Temporary files of killed preparations are removed first, and damaged caches set aside and prepared again.
-    Returns the cache paths and the summed stage timings of what was prepared in this call.
+    Temporary files of killed preparations are removed first, and damaged caches set aside and prepared again. A
+    cache that another job is preparing is waited for and read, not prepared twice. Returns the cache paths and the
+    summed stage timings of what was prepared in this call (empty where it prepared nothing).
     """
     missing = [str(p) for p in files if not p.is_file()]
     if missing:
@@ -230,10 +255,7 @@ def ensure_caches(
     caches = [Path(cache_dir) / f"{p.stem}-{spec.key(p, r)}.h5" for p, r in zip(files, rotations)]
     remove_stale_temporaries(cache_dir)
     todo = [(p, spec, representation, c, r) for p, c, r in zip(files, caches, rotations) if not _usable(c)]
-    totals: dict[str, float] = defaultdict(float)
-    if todo:
-        desc = f"prepare {spec.source} @ {spec.window_us / 1e3:g} ms"
-        for timing in parallel_map(_prepare_job, todo, n_jobs, desc=desc, unit="rec"):
-            for k, v in timing.items():
-                totals[k] += v
-    return caches, dict(totals)
+    desc = f"prepare {spec.source} @ {spec.window_us / 1e3:g} ms"
+    return caches, _summed(
+        make_once(todo, lambda job: job[3], _unusable, lambda mine: _prepare_all(mine, n_jobs, desc))
+    )

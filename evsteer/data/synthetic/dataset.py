@@ -5,11 +5,13 @@ the subsets asked for on first use (a table of day_sun waits for day_sun only). 
 everything that determines its bytes (generator version, size definition, its subset's condition); a recording is
 valid where the manifest lists it with the current hash. Recordings are written under temporary names and renamed,
 and a recording about to be made again leaves the manifest first, so a killed run leaves at most temporary files
-(removed by the next run) and no manifest entry that could vouch for them.
+(removed by the next run) and no manifest entry that could vouch for them. Parallel jobs on one ``root`` make each
+recording once: a lock per recording (``<root>/.locks/``), and the manifest merged under its own lock.
 """
 
 from __future__ import annotations
 
+import logging
 import os
 import sys
 from collections.abc import Mapping, Sequence
@@ -20,7 +22,15 @@ from typing import ClassVar
 
 from omegaconf import DictConfig, OmegaConf
 
-from evsteer.common import check_free_space, parallel_map, remove_stale_temporaries, resolve_n_jobs, stable_hash
+from evsteer.common import (
+    check_free_space,
+    locked,
+    make_once,
+    parallel_map,
+    remove_stale_temporaries,
+    resolve_n_jobs,
+    stable_hash,
+)
 from evsteer.data.manifest import (
     SUBSETS,
     ManifestDataset,
@@ -36,6 +46,8 @@ from evsteer.data.synthetic.recording import generate_recording, recording_name
 # recordings and the smoke size's 6-s one of each subset at generator version 4 (the night's events and lamps make
 # the most). A subset of another name is taken at the largest. The disk check before generation uses them.
 RECORDING_BYTES_PER_S = {"day": 8.7e6, "day_sun": 8.6e6, "evening": 7.8e6, "night": 12.9e6}
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -155,7 +167,11 @@ class SyntheticDataset(ManifestDataset):
         """The manifest's path, after making the recordings of ``subsets`` (default: all) that are missing or were
         made with another config (``force``: all of them again). The manifest lists only valid recordings at any
         time, the others' too. ``preview`` also writes ``<recording>.png`` where missing. Nothing starts where the
-        disk lacks the space the recordings need (``DiskSpaceError``)."""
+        disk lacks the space the recordings need (``DiskSpaceError``).
+
+        Jobs that share ``root`` make each recording once (``common.make_once``: a lock per recording): a job that
+        needs a recording another job is making waits for it and uses it, and jobs that need different subsets
+        make theirs at the same time, each merging its entries into the manifest under the manifest's lock."""
         jobs = self.plan(subsets)
         n_jobs = resolve_n_jobs(self.n_jobs, "dataset.n_jobs")
         valid = self._valid_entries()
@@ -170,22 +186,50 @@ class SyntheticDataset(ManifestDataset):
         self.check_space(todo)
         self.root.mkdir(parents=True, exist_ok=True)
         remove_stale_temporaries(self.root)
+        self._remove_strays(valid)
+        if force:  # from here on the manifest vouches only for the recordings that stay, or that another job remade
+            self._update_manifest(drop={j.file for j in todo})
+        make_once(
+            todo, lambda job: self.root / job.file, self._unmade, lambda mine: self._make_all(mine, n_jobs, preview)
+        )
+        return self.manifest
+
+    def _remove_strays(self, valid: Sequence[ManifestEntry]) -> None:
+        """Remove the recordings in ``root`` that are neither valid nor planned: made with another config."""
         listed = {e.file.name for e in valid} | {j.file for j in self.plan()}
-        for stale in self.root.glob("rec*.hdf5"):  # neither valid nor planned: made with another config
-            if stale.name not in listed:
-                stale.unlink()
-        remade = {j.file for j in todo}
-        kept = [e for e in valid if e.file.name not in remade]
-        if kept:  # from here on the manifest vouches only for the recordings that stay
-            write_manifest(self.manifest, kept)
-        else:
-            self.manifest.unlink(missing_ok=True)
-        work = [(self.root, job, self.conditions[job.subset], 1 + i % n_jobs, preview) for i, job in enumerate(todo)]
+        for stray in self.root.glob("rec*.hdf5"):
+            if stray.name not in listed:
+                stray.unlink(missing_ok=True)
+
+    def _unmade(self, jobs: Sequence[Job]) -> list[Job]:
+        """The ``jobs`` whose recording the manifest does not list as valid now (asked again under their locks)."""
+        return _to_make(jobs, self._valid_entries())
+
+    def _make_all(self, jobs: list[Job], n_jobs: int, preview: bool) -> None:
+        """Make the recordings of ``jobs`` in ``n_jobs`` processes (their locks held): out of the manifest first, so
+        that a killed run leaves no entry that vouches for a half-made recording, and into it when made."""
+        self._update_manifest(drop={j.file for j in jobs})
+        for job in jobs:
+            log.info("generating %s", self.root / job.file)
+        work = [(self.root, job, self.conditions[job.subset], 1 + i % n_jobs, preview) for i, job in enumerate(jobs)]
         parallel_map(_make, work, n_jobs, desc=f"{self.name}/{self.size}", unit="rec")
-        made = [
-            ManifestEntry(self.root / j.file, j.subset, j.seed, j.seconds, self.subset_hash(j.subset)) for j in todo
-        ]
-        return write_manifest(self.manifest, sorted(kept + made, key=lambda e: e.seed))
+        self._update_manifest(
+            add=[
+                ManifestEntry(self.root / j.file, j.subset, j.seed, j.seconds, self.subset_hash(j.subset)) for j in jobs
+            ]
+        )
+
+    def _update_manifest(self, drop: set[str] = frozenset(), add: Sequence[ManifestEntry] = ()) -> None:
+        """Rewrite the manifest (atomically, under its lock) from what it lists as valid now, less the recordings
+        named in ``drop`` and those of ``add``, plus ``add``: read again under the lock, so that the entries that
+        jobs making other recordings wrote meanwhile stay."""
+        replaced = set(drop) | {e.file.name for e in add}
+        with locked(self.manifest):
+            entries = [e for e in self._valid_entries() if e.file.name not in replaced] + list(add)
+            if entries:
+                write_manifest(self.manifest, sorted(entries, key=lambda e: e.seed))
+            else:
+                self.manifest.unlink(missing_ok=True)
 
     def manifest_path(self, subsets: Sequence[str] | None = None) -> Path:
         """The manifest, after making the recordings of ``subsets`` (default: all) that are missing or stale."""
