@@ -329,6 +329,28 @@ def acquire(lock: FileLock, product: str | os.PathLike) -> None:
         ) from None
 
 
+def lock_is_free(lock_file: str | os.PathLike) -> bool:
+    """Whether no job holds ``lock_file`` now (it is taken and given back at once to find out)."""
+    lock = FileLock(lock_file, fallback_to_soft=False)
+    if not _take_if_free(lock):
+        return False
+    lock.release()
+    return True
+
+
+def remove_lock_if_free(lock_file: str | os.PathLike) -> bool:
+    """Remove ``lock_file`` unless a job holds it; removed while held here, so that no job takes it meanwhile (a job
+    that was about to take it finds the file unlinked, and filelock opens it again)."""
+    lock = FileLock(lock_file, fallback_to_soft=False)
+    if not _take_if_free(lock):
+        return False
+    try:
+        Path(lock_file).unlink(missing_ok=True)
+    finally:
+        lock.release()
+    return True
+
+
 @contextmanager
 def locked(product: str | os.PathLike) -> Iterator[None]:
     """Hold the lock of ``product`` for the block (waiting for another job's hold to end)."""

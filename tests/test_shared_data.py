@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 from hydra.utils import instantiate
 
-from evsteer.common import LOCK_TIMEOUT, LockTimeoutError, lock_path
+from evsteer.common import LOCK_TIMEOUT, LOCKS_DIR, LockTimeoutError, lock_path, locked
 from evsteer.data.cache import cache_damage
 from evsteer.data.manifest import read_manifest
 from evsteer.data.synthetic import SyntheticDataset, compose_config
@@ -154,3 +154,27 @@ def test_a_lock_held_past_the_timeout_is_a_clear_error(tmp_path, monkeypatch):
         holder.kill()
         holder.wait(10)
     assert not day.exists() and not dataset.manifest.exists()
+
+
+def test_clean_removes_the_free_lock_files_of_what_goes_and_keeps_held_ones(tmp_path):
+    ws = tmp_path / "ws"
+    root, cache_dir = ws / "data/synthetic/tiny", ws / "data/cache/samples"
+    tiny(root).generate()  # leaves the locks of its recordings and manifest in root/.locks
+    assert len(list((root / LOCKS_DIR).glob("*.lock"))) == 3
+    with locked(cache_dir / "rec1-0a.h5"):  # a preparation that failed: a free lock, its cache never written
+        pass
+    holder = start_holder(cache_dir / "rec2-0b.h5")  # a job preparing this cache right now
+    try:
+        out = subprocess.run(
+            [sys.executable, "-m", "evsteer.cli.clean", "--data", "--force", f"paths.root_dir={ws}"],
+            capture_output=True,
+            text=True,
+            timeout=JOB_S,
+        )
+        assert out.returncode == 0, out.stderr[-2000:]
+        assert not root.exists()  # the dataset, its manifest and its lock folder
+        assert not lock_path(cache_dir / "rec1-0a.h5").exists() and lock_path(cache_dir / "rec2-0b.h5").is_file()
+        assert "kept  lock file" in out.stdout and "held by a running job making rec2-0b.h5" in out.stdout
+    finally:
+        holder.kill()
+        holder.wait(10)

@@ -11,7 +11,8 @@ purpose with callbacks.slim_checkpoints.keep_last=true), and run folders and sam
 minutes (a job may be using them) stay, unless --force. results/ always stays. The MLflow store of
 logger.tracking_uri (the SQLite file, its lock and the artifact folder of logger.artifact_location) goes only with
 --mlflow; a server's store (http://...) is never touched. Datasets go only with --data, and then only the synthetic
-ones evsteer's manifest vouches for (real DDD17 recordings cannot be made again).
+ones evsteer's manifest vouches for (real DDD17 recordings cannot be made again). The lock files that parallel jobs
+take (.locks/ beside the caches and recordings) go with what they guard, unless a running job holds one.
 """
 
 from __future__ import annotations
@@ -27,7 +28,14 @@ from pathlib import Path
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from evsteer.common import format_bytes, leftover_temporaries, writer_gone
+from evsteer.common import (
+    LOCKS_DIR,
+    format_bytes,
+    leftover_temporaries,
+    lock_is_free,
+    remove_lock_if_free,
+    writer_gone,
+)
 from evsteer.data.manifest import ManifestError, read_manifest
 from evsteer.data.synthetic.recording import recording_name
 from evsteer.errors import COMPOSITION_ERRORS, USAGE_ERROR, one_line, traceback_wanted
@@ -177,6 +185,27 @@ def synthetic_datasets(data_dir: Path, skip: Path) -> list[Item]:
     return items
 
 
+def product_of(lock: Path) -> Path:
+    """The file that a lock of ``common.lock_path`` guards: ``<folder>/.locks/<name>.lock`` -> ``<folder>/<name>``."""
+    return lock.parent.parent / lock.name.removesuffix(".lock")
+
+
+def free_locks(folders: Iterable[Path], going: Iterable[Item]) -> tuple[list[Item], list[Kept]]:
+    """The lock files in the ``.locks`` of ``folders`` whose product goes or is gone, and that no job holds now; a
+    held one stays (its job is making the product)."""
+    gone = {item.path for item in going}
+    locks = [lock for folder in folders for lock in sorted((folder / LOCKS_DIR).glob("*.lock"))]
+    items, kept = [], []
+    for lock in locks:
+        product = product_of(lock)
+        if product in gone or not product.exists():
+            if lock_is_free(lock):
+                items.append(Item(lock, "lock file", 0))
+            else:
+                kept.append(Kept(str(lock), "lock file", f"held by a running job making {product.name}"))
+    return items, kept
+
+
 def artifact_folder(logger: DictConfig) -> Path | None:
     """Where the store's artifacts are: ``logger.artifact_location``, or the folder above it where the config
     gives one folder per experiment (``.../${logger.experiment_name}``, as by default); None where it is not set
@@ -218,6 +247,9 @@ def plan(ws: Workspace, data: bool, mlflow: bool, force: bool) -> tuple[list[Ite
     items += [Item(p, "stale temporary", p.stat().st_size) for p in sorted(temporaries)]
     if data:
         items += synthetic_datasets(ws.data, ws.cache)
+    datasets = {i.path.parent for i in items if i.kind == "synthetic dataset"}
+    locks, kept_locks = free_locks([ws.cache, *sorted(datasets)], items)
+    items, kept = items + locks, kept + kept_locks
     if mlflow:
         store, kept_store = mlflow_store(ws)
         items, kept = items + store, kept + kept_store
@@ -227,7 +259,9 @@ def plan(ws: Workspace, data: bool, mlflow: bool, force: bool) -> tuple[list[Ite
 def remove(items: Iterable[Item]) -> None:
     """Remove each item's file or folder (a link as itself, never what it points to)."""
     for item in items:
-        if item.path.is_dir() and not item.path.is_symlink():
+        if item.kind == "lock file":
+            remove_lock_if_free(item.path)  # a job that took it since the plan keeps it
+        elif item.path.is_dir() and not item.path.is_symlink():
             shutil.rmtree(item.path)
         else:
             item.path.unlink(missing_ok=True)
@@ -304,7 +338,8 @@ def main(argv: list[str] | None = None) -> int:
     if not args.dry_run:
         remove(items)
         datasets = {i.path.parent for i in items if i.kind == "synthetic dataset"}
-        remove_empty_folders([ws.root / "outputs", ws.root / "multirun"], datasets)
+        locks = {folder / LOCKS_DIR for folder in (*datasets, ws.cache)}
+        remove_empty_folders([ws.root / "outputs", ws.root / "multirun"], datasets | locks)
     print("\n".join(report(items, kept, args.dry_run)))
     return 0
 
