@@ -5,6 +5,7 @@ use it."""
 from __future__ import annotations
 
 import ctypes
+import errno
 import hashlib
 import json
 import logging
@@ -306,9 +307,34 @@ def product_lock(product: str | os.PathLike) -> FileLock:
     return FileLock(path, fallback_to_soft=False)
 
 
+class LockUnsupportedError(OSError):
+    """The file system of a lock file has no working ``flock`` (NFS mounted ``nolock`` or without lockd, Lustre
+    without ``-o flock``); the message names the lock file and the way out."""
+
+
+NO_FLOCK = {errno.ENOSYS, errno.ENOLCK, errno.EOPNOTSUPP}  # flock(2) on a file system that has none
+
+
+@contextmanager
+def _flock_explained(lock: FileLock) -> Iterator[None]:
+    """Turn the error of a file system without ``flock`` into one line that names the lock file and the fix."""
+    try:
+        yield
+    except OSError as exc:
+        if exc.errno not in NO_FLOCK:
+            raise
+        raise LockUnsupportedError(
+            exc.errno,
+            f"{lock.lock_file}: the file system does not lock files ({os.strerror(exc.errno)}), and parallel jobs "
+            f"need its locks to make each dataset and cache file once: mount it with locking (NFSv4, or NFSv3 with "
+            f"lockd; Lustre with -o flock), or put paths.data_dir and preparation.cache_dir on one that locks",
+        ) from None
+
+
 def _take_if_free(lock: FileLock) -> bool:
     try:
-        lock.acquire(blocking=False)
+        with _flock_explained(lock):
+            lock.acquire(blocking=False)
     except Timeout:
         return False
     return True
@@ -321,7 +347,8 @@ def acquire(lock: FileLock, product: str | os.PathLike) -> None:
     log.info("waiting for %s: another job is making it (lock %s)", product, lock.lock_file)
     timeout = lock_timeout()
     try:
-        lock.acquire(timeout=timeout)
+        with _flock_explained(lock):
+            lock.acquire(timeout=timeout)
     except Timeout:
         raise LockTimeoutError(
             f"{lock.lock_file}: another job held the lock of {product} for more than {LOCK_TIMEOUT}={timeout:g} s; "

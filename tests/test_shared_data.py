@@ -4,6 +4,8 @@ waiting for a lock whose holder is SIGKILLed goes on; jobs making different subs
 
 from __future__ import annotations
 
+import errno
+import fcntl
 import os
 import re
 import signal
@@ -16,7 +18,7 @@ from pathlib import Path
 import pytest
 from hydra.utils import instantiate
 
-from evsteer.common import LOCK_TIMEOUT, LOCKS_DIR, LockTimeoutError, lock_path, locked
+from evsteer.common import LOCK_TIMEOUT, LOCKS_DIR, LockTimeoutError, LockUnsupportedError, lock_path, locked
 from evsteer.data.cache import cache_damage
 from evsteer.data.manifest import read_manifest
 from evsteer.data.synthetic import SyntheticDataset, compose_config
@@ -178,3 +180,18 @@ def test_clean_removes_the_free_lock_files_of_what_goes_and_keeps_held_ones(tmp_
     finally:
         holder.kill()
         holder.wait(10)
+
+
+def test_a_file_system_without_flock_is_a_clear_error(tmp_path, monkeypatch):
+    """As on NFS mounted ``nolock`` or Lustre without ``-o flock``, where flock(2) fails with ENOSYS: no silent
+    soft lock (one that a killed job would leave held), but one line naming the lock file and the fix."""
+
+    def no_flock(fd: int, operation: int) -> None:
+        raise OSError(errno.ENOSYS, os.strerror(errno.ENOSYS))
+
+    dataset = tiny(tmp_path / "data")
+    day = dataset.root / dataset.plan(["day"])[0].file
+    monkeypatch.setattr(fcntl, "flock", no_flock)
+    with pytest.raises(LockUnsupportedError, match=re.escape(str(lock_path(day))) + ".*mount it with locking"):
+        dataset.generate(["day"])
+    assert not day.exists()
