@@ -63,7 +63,14 @@ class SampleBatches(Dataset):
 class EpochBatches(Sampler[list[int]]):
     """Index batches of ``n`` samples: a permutation drawn from (seed, epoch) when ``shuffle``, else in order.
     Lightning calls ``set_epoch``, so an epoch's order does not depend on what ran before it. With ``mirror`` > 0
-    each batch comes as (indices, mirrored flags), each flag set with that probability, drawn from the same key."""
+    each batch comes as (indices, mirrored flags), each flag set with that probability, drawn from the same key.
+
+    Under DDP each of ``world_size`` processes gets its own part of every global batch of ``batch_size *
+    world_size`` samples (process ``rank`` the ``rank``-th of its ``np.array_split`` parts): a run on W processes
+    with ``batch_size = B / W`` sees in each step the samples that one process with ``batch_size = B`` sees, the
+    same for any W. A part left empty (the last global batch holds fewer samples than processes) is skipped, or,
+    with ``equal_steps``, the whole last batch is, so that every process makes the same number of steps, as
+    DDP's gradient all-reduce needs."""
 
     def __init__(
         self,
@@ -74,25 +81,39 @@ class EpochBatches(Sampler[list[int]]):
         drop_last: bool = False,
         per_epoch: bool = True,
         mirror: float = 0.0,
+        rank: int = 0,
+        world_size: int = 1,
+        equal_steps: bool = False,
     ) -> None:
         self.n, self.batch_size, self.shuffle, self.seed, self.drop_last = n, batch_size, shuffle, seed, drop_last
         self.per_epoch, self.mirror = per_epoch, mirror
+        self.rank, self.world_size, self.equal_steps = rank, world_size, equal_steps
         self.epoch = 0
 
     def set_epoch(self, epoch: int) -> None:
         self.epoch = epoch
 
+    def _global_batches(self) -> list[tuple[int, int]]:
+        """(start, stop) of the global batches of an epoch, those this process's part of would be empty left out."""
+        size = self.batch_size * self.world_size
+        batches = [(start, min(start + size, self.n)) for start in range(0, self.n, size)]
+        last = batches[-1][1] - batches[-1][0] if batches else size
+        if (self.drop_last and last < size) or (self.equal_steps and last < self.world_size):
+            batches.pop()
+        return [(start, stop) for start, stop in batches if stop - start > self.rank]
+
     def __len__(self) -> int:
-        return self.n // self.batch_size if self.drop_last else -(-self.n // self.batch_size)
+        return len(self._global_batches())
 
     def __iter__(self) -> Iterator[list[int] | tuple[list[int], list[bool]]]:
         key = [self.seed, self.epoch] if self.per_epoch else [self.seed]
         rng = np.random.default_rng(key)
         order = rng.permutation(self.n) if self.shuffle else np.arange(self.n)
         mirrored = rng.random(self.n) < self.mirror
-        for start in range(0, len(self) * self.batch_size, self.batch_size):
-            batch = order[start : start + self.batch_size].tolist()
-            yield (batch, mirrored[start : start + self.batch_size].tolist()) if self.mirror > 0 else batch
+        for start, stop in self._global_batches():
+            part = np.array_split(np.arange(start, stop), self.world_size)[self.rank]
+            batch = order[part].tolist()
+            yield (batch, mirrored[part].tolist()) if self.mirror > 0 else batch
 
 
 class SteeringDataModule(pl.LightningDataModule):
@@ -118,10 +139,21 @@ class SteeringDataModule(pl.LightningDataModule):
                     f"the {split} split has no samples: see the preparation config (split, filters) and the dataset"
                 )
 
+    def _shard(self) -> tuple[int, int]:
+        """(rank, world size) of this process in the trainer that asks for a loader; (0, 1) without one."""
+        return (self.trainer.global_rank, self.trainer.world_size) if self.trainer is not None else (0, 1)
+
     def _loader(
-        self, split: str, batch_size: int, shuffle: bool, per_epoch: bool = True, augment: bool = True
+        self,
+        split: str,
+        batch_size: int,
+        shuffle: bool,
+        per_epoch: bool = True,
+        augment: bool = True,
+        equal_steps: bool = False,
     ) -> DataLoader:
         samples = self.data.split(split)
+        rank, world_size = self._shard()
         return DataLoader(
             SampleBatches(samples, self.sequence_length, normalize=self.data.normalizer.normalize),
             batch_size=None,
@@ -132,13 +164,16 @@ class SteeringDataModule(pl.LightningDataModule):
                 self.seed,
                 per_epoch=per_epoch,
                 mirror=samples.mirror if augment else 0.0,
+                rank=rank,
+                world_size=world_size,
+                equal_steps=equal_steps,
             ),
             num_workers=self.num_workers,
             persistent_workers=self.num_workers > 0,
         )
 
     def train_dataloader(self) -> DataLoader:
-        return self._loader("train", self.batch_size, shuffle=True)
+        return self._loader("train", self.batch_size, shuffle=True, equal_steps=True)
 
     # Evaluation batches in one fixed random order: a preset that limits them (limit_val_batches) then evaluates
     # a sample spread over the whole split, the same every epoch, instead of its first minutes.

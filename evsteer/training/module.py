@@ -108,7 +108,7 @@ class SteeringRegressor(pl.LightningModule):
 
     def training_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> torch.Tensor:
         loss = self.loss(self(batch["x"]), batch["y"], self.current_epoch)
-        self.log("train/loss", loss, on_step=False, on_epoch=True, batch_size=len(batch["y"]))
+        self.log("train/loss", loss, on_step=False, on_epoch=True, batch_size=len(batch["y"]), sync_dist=True)
         return loss
 
     def on_train_epoch_end(self) -> None:
@@ -122,18 +122,33 @@ class SteeringRegressor(pl.LightningModule):
 
     def _eval_step(self, batch: dict[str, torch.Tensor], stage: str) -> None:
         pred = self(batch["x"])
-        self.log(f"{stage}/loss", F.mse_loss(pred, batch["y"]), on_epoch=True, batch_size=len(batch["y"]))
+        loss = F.mse_loss(pred, batch["y"])
+        self.log(f"{stage}/loss", loss, on_epoch=True, batch_size=len(batch["y"]), sync_dist=True)
         self._outputs.append((batch["index"].cpu(), pred.detach().float().cpu(), batch["y_deg"].cpu()))
 
     def _degrees(self, pred: np.ndarray) -> np.ndarray:
         return np.asarray(self.denormalize(pred), dtype=np.float64)
 
-    def _eval_epoch_end(self, stage: str) -> dict[str, np.ndarray]:
-        index, pred, truth = (torch.cat(t).numpy() for t in zip(*self._outputs))
+    def _whole_split(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(index, prediction, truth) of the epoch's samples on every process, each sample once, in index order:
+        under DDP each process evaluates its own part of the split, and the metrics must be those of the whole
+        split, the same on every process (``ModelCheckpoint`` and ``EarlyStopping`` monitor them on each)."""
+        arrays = tuple(torch.cat(t).numpy() for t in zip(*self._outputs))
         self._outputs.clear()
+        if self.trainer.world_size > 1:  # parts of unequal sizes: all_gather_object, not self.all_gather
+            parts: list = [None] * self.trainer.world_size
+            torch.distributed.all_gather_object(parts, arrays)
+            arrays = tuple(np.concatenate(column) for column in zip(*parts))
+        _, first = np.unique(arrays[0], return_index=True)  # a distributed sampler would pad parts with repeats
+        index, pred, truth = (column[first] for column in arrays)
+        return index, pred, truth
+
+    def _eval_epoch_end(self, stage: str) -> dict[str, np.ndarray]:
+        index, pred, truth = self._whole_split()
         pred_deg = self._degrees(pred)
         for name, value in steering_metrics(truth, pred_deg).items():
-            self.log(f"{stage}/{name}", value)
+            # The same value on every process: syncing it with max keeps it exact (and tells Lightning it is global).
+            self.log(f"{stage}/{name}", value, sync_dist=True, reduce_fx="max")
         return {"index": index, "truth_deg": truth, "prediction_deg": pred_deg}
 
     def on_validation_epoch_start(self) -> None:

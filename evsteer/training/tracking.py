@@ -44,6 +44,7 @@ BOOKKEEPING_KEYS = (
     "data.num_workers",
     "data.eval_batch_size",
     "trainer.enable_progress_bar",
+    "trainer.strategy",  # ddp and ddp_spawn compute the same
     "trainer.log_every_n_steps",
     "callbacks.model_checkpoint.dirpath",
     "callbacks.model_checkpoint.verbose",
@@ -57,6 +58,9 @@ BOOKKEEPING_KEYS = (
     "preparation.compression_level",
     "dataset.n_jobs",
 )
+
+# Keys added after runs were made, hashed only away from the value those runs had, so that their hashes stay.
+HASHED_AWAY_FROM = {"trainer.num_nodes": 1, "trainer.sync_batchnorm": False, "trainer.use_distributed_sampler": False}
 
 
 def ensure_experiment(tracking_uri: str, name: str, artifact_location: str | None) -> str:
@@ -92,12 +96,13 @@ def config_hash(cfg: DictConfig, exclude: Sequence[str] = BOOKKEEPING_KEYS) -> s
     for key in cfg.get("paths", {}):
         cfg.paths[key] = f"<{key}>"
     container = OmegaConf.to_container(cfg, resolve=True)
-    for dotted in exclude:
+    unset = object()
+    for dotted in (*exclude, *HASHED_AWAY_FROM):
         *parents, leaf = dotted.split(".")
         node = container
         for key in parents:
             node = node.get(key) if isinstance(node, dict) else None
-        if isinstance(node, dict):
+        if isinstance(node, dict) and (dotted in exclude or node.get(leaf, unset) == HASHED_AWAY_FROM[dotted]):
             node.pop(leaf, None)
     return stable_hash(container)
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import sys
 import warnings
 from dataclasses import dataclass
@@ -20,10 +21,14 @@ from typing import Any
 import hydra
 import numpy as np
 import pytorch_lightning as pl
+import torch
+from hydra.core.hydra_config import HydraConfig
+from hydra.types import RunMode
 from hydra.utils import instantiate
 from mlflow.tracking import MlflowClient
 from omegaconf import DictConfig, OmegaConf
 from pytorch_lightning.loggers import MLFlowLogger
+from pytorch_lightning.utilities import rank_zero_only
 
 from evsteer.common import die_with_launcher
 from evsteer.data.prepare import prepare
@@ -61,6 +66,31 @@ def check_config(cfg: DictConfig) -> None:
         )
     if cfg.ckpt_path is not None and not Path(cfg.ckpt_path).is_file():
         raise ConfigError(f"ckpt_path={cfg.ckpt_path}: no checkpoint file there")
+    if cfg.trainer.sync_batchnorm and cfg.trainer.accelerator == "cpu":
+        raise ConfigError(
+            "trainer.sync_batchnorm=true needs GPUs (torch's SyncBatchNorm does not run on the CPU): leave it false "
+            "with trainer.accelerator=cpu"
+        )
+    if relaunches_command(cfg.trainer) and HydraConfig.initialized() and HydraConfig.get().mode == RunMode.MULTIRUN:
+        raise ConfigError(
+            f"trainer.strategy={cfg.trainer.strategy} with trainer.devices={cfg.trainer.devices} starts every other "
+            f"process as a copy of this command, which in a Hydra multirun (-m, or a table sweep) would start the "
+            f"whole sweep again: use trainer.strategy=ddp_spawn in sweeps (or trainer.devices=1)"
+        )
+
+
+def relaunches_command(trainer: DictConfig) -> bool:
+    """Whether Lightning starts the other DDP processes as copies of this command: ``ddp``, which ``auto`` picks
+    for several devices, but not ``ddp_spawn``."""
+    return trainer.strategy == "ddp" or (trainer.strategy == "auto" and trainer.devices != 1)
+
+
+def launched_as_global_zero() -> bool:
+    """Whether this process is DDP's global rank zero, or runs alone, as its launcher's environment says (Lightning
+    reads LOCAL_RANK, RANK or SLURM_PROCID when it is imported; NODE_RANK names the node): Lightning's ``ddp``
+    starts the other processes as copies of this command once rank zero's fit begins, and only rank zero may decide
+    whether a table cell trains, or touch MLflow, before the trainer that knows the ranks exists."""
+    return rank_zero_only.rank == 0 and int(os.environ.get("NODE_RANK", "0")) == 0
 
 
 def build_module(cfg: DictConfig, data: Any, imagenet_state: dict | None) -> SteeringRegressor:
@@ -117,12 +147,19 @@ def init_weights(cfg: DictConfig) -> InitWeights:
         return InitWeights(unavailable=f"ImageNet weights unavailable: {exc.problem}. {exc.remedy}")
 
 
+def evaluation_trainer(cfg: DictConfig, **kwargs: Any) -> pl.Trainer:
+    """A trainer on one device of this process, for the best checkpoint's test and training-split evaluation after
+    the fit on ``trainer.devices``: exact over the whole splits for any number of training processes (DDP would
+    evaluate each process's part; ``ddp_spawn`` would keep its workers' predictions), as Lightning advises."""
+    return instantiate(cfg.trainer, devices=1, num_nodes=1, strategy="auto", sync_batchnorm=False, **kwargs)
+
+
 def training_split_metrics(
-    trainer: pl.Trainer, module: SteeringRegressor, datamodule: SteeringDataModule
+    trainer: pl.Trainer, module: SteeringRegressor, datamodule: SteeringDataModule, ckpt_path: str
 ) -> dict[str, float]:
-    """The best checkpoint on the training split, without augmentation (on a spread sample of it where the preset
-    sets ``limit_predict_batches``): ``train/rmse_deg``, ``train/eva``."""
-    batches = trainer.predict(module, dataloaders=datamodule.train_eval_dataloader(), ckpt_path="best")
+    """The checkpoint on the training split, without augmentation (on a spread sample of it where the preset sets
+    ``limit_predict_batches``): ``train/rmse_deg``, ``train/eva``."""
+    batches = trainer.predict(module, dataloaders=datamodule.train_eval_dataloader(), ckpt_path=ckpt_path)
     truth, prediction = (np.concatenate([b[key] for b in batches]) for key in ("truth_deg", "prediction_deg"))
     return {f"train/{name}": value for name, value in steering_metrics(truth, prediction).items()}
 
@@ -148,6 +185,27 @@ def check_finite(name: str, metrics: dict[str, float]) -> None:
         )
 
 
+def leave_process_group() -> None:
+    """After a DDP fit rank zero evaluates alone (the other processes have ended): without the fit's process group,
+    so that nothing can wait on them."""
+    if torch.distributed.is_initialized():
+        torch.distributed.destroy_process_group()
+
+
+def fit_only(
+    trainer: pl.Trainer,
+    module: SteeringRegressor,
+    datamodule: SteeringDataModule,
+    ckpt_path: str | None,
+    stop: StopOnSignals,
+) -> dict[str, float]:
+    """What a DDP process other than global rank zero does: its part of the fit and nothing else (rank zero logs,
+    checkpoints and evaluates); no metrics of its own."""
+    trainer.fit(module, datamodule=datamodule, ckpt_path=ckpt_path)
+    stop.check()
+    return {}
+
+
 def train(cfg: DictConfig) -> dict[str, float]:
     """One run of the composed config; returns its final metrics (``tracking.final_metrics``): the best
     checkpoint's on the test and the training split, and the linear probe's.
@@ -169,7 +227,8 @@ def _train(cfg: DictConfig, stop: StopOnSignals) -> dict[str, float]:
         tags["init_effective"] = "random (ImageNet weights unavailable)"
     unavailable = weights.unavailable
     in_table = OmegaConf.select(cfg, "table") is not None
-    if in_table:
+    zero = launched_as_global_zero()  # the other DDP processes start once rank zero has decided to train
+    if in_table and zero:
         client, experiment_id = open_experiment(cfg)
         if unavailable:
             tracking.record_unavailable(client, experiment_id, tags, unavailable.split(":")[0])
@@ -192,18 +251,20 @@ def _train(cfg: DictConfig, stop: StopOnSignals) -> dict[str, float]:
     data = prepare(cfg.dataset, cfg.subset.name, cfg.modality, cfg.preparation)
     datamodule = SteeringDataModule(data, **cfg.data, sequence_length=cfg.model.sequence_length, seed=cfg.seed)
     module = build_module(cfg, data, weights.imagenet_state)
-    if not in_table:
+    if not in_table and zero:
         open_experiment(cfg)
     logger = instantiate(cfg.logger, run_name=tracking.run_name(tags), tags={**tags, **tracking.process_tags()})
     callbacks = [instantiate(c) for c in cfg.callbacks.values()]
     progress = cfg.trainer.enable_progress_bar and sys.stdout.isatty()  # in a log file, bars are escape codes
-    trainer = instantiate(
-        cfg.trainer,
-        logger=logger,
-        callbacks=callbacks,
-        default_root_dir=str(output_dir),
-        enable_progress_bar=progress,
-    )
+    trainer_kwargs = {
+        "logger": logger,
+        "callbacks": callbacks,
+        "default_root_dir": str(output_dir),
+        "enable_progress_bar": progress,
+    }
+    trainer = instantiate(cfg.trainer, **trainer_kwargs)
+    if not trainer.is_global_zero:
+        return fit_only(trainer, module, datamodule, cfg.ckpt_path, stop)
     client, run_id = logger.experiment, logger.run_id
     try:
         log_inputs(logger, cfg, data, output_dir)
@@ -211,12 +272,15 @@ def _train(cfg: DictConfig, stop: StopOnSignals) -> dict[str, float]:
         logger.log_metrics(probe.metrics())
         log.info("\n".join(probe.report()))
         trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.ckpt_path)
+        leave_process_group()
         stop.check()
         client.update_run(run_id, status="RUNNING")  # fit's teardown marked the run finished; the test is to come
-        trainer.test(module, datamodule=datamodule, ckpt_path="best")
+        best = trainer.checkpoint_callback.best_model_path
+        evaluator = evaluation_trainer(cfg, **trainer_kwargs)
+        evaluator.test(module, datamodule=datamodule, ckpt_path=best)
         stop.check()
-        test = {k: float(v) for k, v in trainer.callback_metrics.items() if k.startswith("test/")}
-        train_split = training_split_metrics(trainer, module, datamodule)
+        test = {k: float(v) for k, v in evaluator.callback_metrics.items() if k.startswith("test/")}
+        train_split = training_split_metrics(evaluator, module, datamodule, best)
         stop.check()
         logger.log_metrics(train_split)
         predictions = tracking.write_predictions(
