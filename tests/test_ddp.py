@@ -25,7 +25,7 @@ from evsteer.training.datamodule import EpochBatches
 from evsteer.training.tracking import HASHED_AWAY_FROM, config_hash
 from evsteer.training.train import ConfigError, check_config, train
 
-BATCH, EVAL_BATCH = 6, 32  # one process; each of the two gets half
+BATCH, EVAL_BATCH = 6, 8  # one process; each of the two gets half
 # Measured: 2 processes against 1, 2 epochs of 2 steps, the largest relative difference of a loss or an RMSE is
 # 8e-8 (val/loss) and of an EVA (near 0 here) 1.1e-9 in absolute terms: float32 sums in another order (each process
 # averages its half batch, the all-reduce averages the halves), a few ulps. 1e-6 leaves a 10x margin; a process
@@ -47,6 +47,9 @@ def overrides(root: Path, data_dir: Path, *extra: str) -> list[str]:
         "model.net.batch_norm=false",
         "trainer.max_epochs=2",
         "trainer.limit_train_batches=2",  # 12 of the 15 training samples: batches that split evenly
+        "trainer.limit_val_batches=2",  # 16 of the 40 validation samples, the same with any number of processes
+        "trainer.limit_test_batches=1.0",  # the whole test split
+        "trainer.limit_predict_batches=1",  # the training-split metrics on 8 samples, evaluated on one device
         f"paths.root_dir={root}",
         f"paths.data_dir={data_dir}",
         *extra,

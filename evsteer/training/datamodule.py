@@ -118,7 +118,9 @@ class EpochBatches(Sampler[list[int]]):
 
 class SteeringDataModule(pl.LightningDataModule):
     """Train / val / test loaders over a ``PreparedData``; ``sequence_length`` set for recurrent models. A split
-    without samples is refused when the module is made, so before a run is started, not in the middle of it."""
+    without samples is refused when the module is made, so before a run is started, not in the middle of it. Under
+    DDP ``batch_size`` and ``eval_batch_size`` are per process: each process gets its part of every batch of all
+    processes together (``EpochBatches``)."""
 
     def __init__(
         self,

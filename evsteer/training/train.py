@@ -150,7 +150,9 @@ def init_weights(cfg: DictConfig) -> InitWeights:
 def evaluation_trainer(cfg: DictConfig, **kwargs: Any) -> pl.Trainer:
     """A trainer on one device of this process, for the best checkpoint's test and training-split evaluation after
     the fit on ``trainer.devices``: exact over the whole splits for any number of training processes (DDP would
-    evaluate each process's part; ``ddp_spawn`` would keep its workers' predictions), as Lightning advises."""
+    evaluate each process's part; ``ddp_spawn`` would keep its workers' predictions), as Lightning advises. Its
+    evaluation batches are those of all training processes together, so that ``limit_test_batches`` and
+    ``limit_predict_batches`` count the samples they count on one device."""
     return instantiate(cfg.trainer, devices=1, num_nodes=1, strategy="auto", sync_batchnorm=False, **kwargs)
 
 
@@ -186,8 +188,8 @@ def check_finite(name: str, metrics: dict[str, float]) -> None:
 
 
 def leave_process_group() -> None:
-    """After a DDP fit rank zero evaluates alone (the other processes have ended): without the fit's process group,
-    so that nothing can wait on them."""
+    """After a DDP fit rank zero evaluates alone (the other processes end with their fit): without the fit's
+    process group, so that nothing can wait on them."""
     if torch.distributed.is_initialized():
         torch.distributed.destroy_process_group()
 
@@ -276,6 +278,7 @@ def _train(cfg: DictConfig, stop: StopOnSignals) -> dict[str, float]:
         stop.check()
         client.update_run(run_id, status="RUNNING")  # fit's teardown marked the run finished; the test is to come
         best = trainer.checkpoint_callback.best_model_path
+        datamodule.eval_batch_size *= trainer.world_size  # one device evaluates the batches of all: the same samples
         evaluator = evaluation_trainer(cfg, **trainer_kwargs)
         evaluator.test(module, datamodule=datamodule, ckpt_path=best)
         stop.check()
