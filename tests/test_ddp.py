@@ -28,9 +28,9 @@ from evsteer.training.train import ConfigError, check_config, train
 BATCH, EVAL_BATCH = 6, 8  # one process; each of the two gets half
 # Measured: 2 processes against 1, 2 epochs of 2 steps, the largest relative difference of a loss or an RMSE is
 # 8e-8 (val/loss) and of an EVA (near 0 here) 1.1e-9 in absolute terms: float32 sums in another order (each process
-# averages its half batch, the all-reduce averages the halves), a few ulps. 1e-6 leaves a 10x margin; a process
-# that trained or evaluated other samples (its own shard, a batch twice as large, per-process BatchNorm) is off
-# by 1e-5 to 1e-1.
+# averages its half batch, the all-reduce averages the halves), a few ulps. 1e-6 leaves a 10x margin; what trains or
+# evaluates other samples, or otherwise, is off by far more: per-process BatchNorm by 1.6e-4 (val/rmse_deg) to 8e-3
+# (train/loss), validation on rank zero's part alone by 4e-2.
 REL_TOL, EVA_ABS_TOL = 1e-6, 1e-6
 
 
