@@ -33,6 +33,7 @@ BENCHMARKS = {  # script: (arguments, --quick arguments)
     "bench_decode": (["--seconds", "30"], ["--seconds", "5"]),
     "bench_synth": (["--seconds", "20"], ["--seconds", "2"]),
     "bench_train": ([], ["--steps", "4", "--repeats", "2"]),
+    "bench_store": ([], ["--writers", "1", "2", "--runs", "1", "--steps", "10", "--modes", "delete"]),
 }
 
 
