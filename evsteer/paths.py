@@ -69,6 +69,15 @@ def config_dir(checkout: Path | None) -> Path:
     return folder
 
 
+SERVER_SCHEMES = ("http", "https")
+
+
+def unless_server(tracking_uri: str, location: str) -> str | None:
+    """``location``, or None where ``tracking_uri`` is an MLflow server's: its experiments then keep their
+    artifacts in the server's artifact root, where every machine reads them, not in a folder of this one."""
+    return None if str(tracking_uri).split(":", 1)[0].lower() in SERVER_SCHEMES else location
+
+
 PROJECT_ROOT = find_workspace(Path.cwd(), os.environ)  # the workspace
 RESULTS_DIR = PROJECT_ROOT / "results"
 CHECKOUT = source_checkout(Path(__file__).resolve().parent)
@@ -79,3 +88,5 @@ if not OmegaConf.has_resolver("project_root"):
     OmegaConf.register_new_resolver("project_root", lambda: str(PROJECT_ROOT))
 if not OmegaConf.has_resolver("basename"):
     OmegaConf.register_new_resolver("basename", lambda path: os.path.basename(str(path).rstrip("/")))
+if not OmegaConf.has_resolver("unless_server"):
+    OmegaConf.register_new_resolver("unless_server", unless_server)

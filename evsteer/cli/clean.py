@@ -185,7 +185,8 @@ def artifact_folder(logger: DictConfig) -> Path | None:
     if location is None or "://" in str(location):
         return None
     raw = str(OmegaConf.to_container(logger, resolve=False)["artifact_location"])
-    return Path(location).parent if raw.endswith(PER_EXPERIMENT) else Path(location)
+    per_experiment = raw.rstrip("}").endswith(PER_EXPERIMENT.rstrip("}"))  # also as a resolver's last argument
+    return Path(location).parent if per_experiment else Path(location)
 
 
 def mlflow_store(ws: Workspace) -> tuple[list[Item], list[Kept]]:
