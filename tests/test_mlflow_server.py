@@ -17,6 +17,7 @@ from pathlib import Path
 import pytest
 from mlflow.tracking import MlflowClient
 
+from evsteer.cli.table import main as table_main
 from evsteer.tables.spec import compose_train
 from evsteer.training.store import create_store, require_store
 
@@ -125,14 +126,7 @@ def test_a_parallel_sweep_and_its_table_round_trip_through_a_server(tmp_path, ml
 
     results = tmp_path / "rebuilt"
     sweep_id = runs[0].data.tags["sweep_id"]
-    table = subprocess.run(
-        [str(BIN / "evsteer-table"), "table1", "--sweep", sweep_id, "--tracking-uri", url]
-        + ["--results-dir", str(results)],
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-    assert table.returncode == 0, table.stderr[-3000:]
+    assert table_main(["table1", "--sweep", sweep_id, "--tracking-uri", url, "--results-dir", str(results)]) == 0
     rows = list(csv.DictReader((results / "table1.csv").open()))
     done = {r["row"]: r for r in rows if r["metric"] == "eva" and r["status"] == "ok"}
     assert set(done) == {"10", "50"} and all(r["n_seeds"] == "2" for r in done.values())
