@@ -28,7 +28,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from mlflow.tracking import MlflowClient
+from pytorch_lightning.loggers import MLFlowLogger
 from report import Figures, json_argument, print_machine
+
+from evsteer.training.store import create_store
+from evsteer.training.tracking import ensure_experiment, mark_dead_runs_killed, process_tags
 
 HERE = Path(__file__).resolve()
 EXPERIMENT = "bench_store"
@@ -39,7 +44,8 @@ TIMEOUT_S = 600
 
 @dataclass
 class Outcome:
-    """What N writers did to one store: failed writes, metric values and runs checked when read back, seconds."""
+    """What N writers (and the readers beside them) did to one store: failed calls, the metric values and runs
+    checked when read back, calls made, and the writers' seconds."""
 
     writers: int
     readers: int
@@ -56,11 +62,6 @@ class Outcome:
     @property
     def metrics_lost(self) -> int:
         return self.metrics_expected - self.metrics_found
-
-    @property
-    def clean(self) -> bool:
-        """No failed write, no lost metric, every run complete."""
-        return not (self.locked or self.other_errors or self.metrics_lost) and self.runs_complete == self.runs_expected
 
 
 class Attempts:
@@ -94,13 +95,17 @@ def start_together(barrier: Path, name: str, processes: int) -> float:
 def write_runs(tracking_uri: str, name: str, barrier: Path, processes: int, runs: int, steps: int) -> dict[str, Any]:
     """One writer process: make ``runs`` runs the way ``train`` does (its experiment, the dead-run sweep, the
     logger's run with its tags, a params batch, a metrics batch per step, a late tag, the end status)."""
-    from mlflow.tracking import MlflowClient
-    from pytorch_lightning.loggers import MLFlowLogger
-
-    from evsteer.training.tracking import ensure_experiment, mark_dead_runs_killed, process_tags
-
     attempt = Attempts(name)
     started = start_together(barrier, name, processes)
+    try:
+        write_each_run(attempt, tracking_uri, name, barrier, runs, steps)
+    finally:
+        (barrier / f"done-{name}").touch()  # the readers stop once every writer is done, or has died
+    return {**attempt.counts, "start": started, "end": time.time()}
+
+
+def write_each_run(attempt: Attempts, tracking_uri: str, name: str, barrier: Path, runs: int, steps: int) -> None:
+    """The runs of one writer, each call through ``attempt``."""
     for run in range(runs):
         experiment_id = attempt("writes", ensure_experiment, tracking_uri, EXPERIMENT, str(barrier / "artifacts"))
         attempt("reads", mark_dead_runs_killed, MlflowClient(tracking_uri=tracking_uri), experiment_id)
@@ -114,18 +119,15 @@ def write_runs(tracking_uri: str, name: str, barrier: Path, processes: int, runs
             attempt("writes", logger.log_metrics, {key: step + 0.5 for key in METRIC_KEYS}, step)
         attempt("writes", logger.experiment.set_tag, run_id, "init_effective", "random")
         attempt("writes", logger.experiment.set_terminated, run_id, "FINISHED")
-    (barrier / f"done-{name}").touch()
-    return {**attempt.counts, "start": started, "end": time.time()}
 
 
 def read_runs(tracking_uri: str, name: str, barrier: Path, processes: int, writers: int) -> dict[str, Any]:
     """One reader process, as ``evsteer-table``, ``mlflow ui`` or a sweep's resume check: search the runs and read
     a metric's history, again and again, until every writer is done."""
-    from mlflow.tracking import MlflowClient
-
     attempt, client = Attempts(name), MlflowClient(tracking_uri=tracking_uri)
     started = start_together(barrier, name, processes)
-    while len(list(barrier.glob("done-*"))) < writers:
+    deadline = time.monotonic() + TIMEOUT_S
+    while len(list(barrier.glob("done-*"))) < writers and time.monotonic() < deadline:
         experiment = attempt("reads", client.get_experiment_by_name, EXPERIMENT)
         runs = attempt("reads", client.search_runs, [experiment.experiment_id]) if experiment else None
         for run in (runs or [])[:2]:
@@ -135,8 +137,6 @@ def read_runs(tracking_uri: str, name: str, barrier: Path, processes: int, write
 
 def read_back(tracking_uri: str, steps: int) -> tuple[int, int]:
     """Metric values found, and runs complete (FINISHED, every param, the late tag), reading the store afresh."""
-    from mlflow.tracking import MlflowClient
-
     client = MlflowClient(tracking_uri=tracking_uri)
     experiment = client.get_experiment_by_name(EXPERIMENT)
     found = complete = 0
@@ -155,8 +155,6 @@ def read_back(tracking_uri: str, steps: int) -> tuple[int, int]:
 def template_store(folder: Path) -> Path:
     """A store made as a run makes it (``store.create_store``), to copy for each measurement (its schema takes
     seconds to build)."""
-    from evsteer.training.store import create_store
-
     create_store(f"sqlite:///{folder / 'mlflow.db'}")
     return folder / "mlflow.db"
 
@@ -251,7 +249,7 @@ def main() -> None:
             )
         for o in outcomes[1:]:
             label = f"{mode}, {o.writers} writers"
-            figures.add(f"{label}: 'database is locked'", o.locked, "failed writes", "1 writer", base.locked)
+            figures.add(f"{label}: 'database is locked'", o.locked, "failed calls", "1 writer", base.locked)
             figures.add(
                 f"{label}: metrics kept",
                 100 * o.metrics_found / o.metrics_expected,
