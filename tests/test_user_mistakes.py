@@ -14,6 +14,7 @@ from omegaconf import OmegaConf
 from prepare_helpers import compose_cfg, prepare_config, write_dataset
 
 from evsteer.cli.reproduce import main as reproduce_main
+from evsteer.common import LockTimeoutError, LockUnsupportedError
 from evsteer.data.manifest import ManifestError, read_manifest
 from evsteer.errors import UserError, one_line, user_errors_in_one_line
 from evsteer.schema import RangeError, check_ranges
@@ -211,6 +212,16 @@ def test_a_mistake_in_a_job_ends_it_in_one_line_with_exit_2(capsys, monkeypatch)
     monkeypatch.setenv("HYDRA_FULL_ERROR", "1")
     with pytest.raises(RangeError), user_errors_in_one_line():
         check_ranges(compose_train(["trainer.max_epochs=0"]))
+
+
+@pytest.mark.parametrize("error", [LockTimeoutError, LockUnsupportedError])
+def test_a_lock_that_cannot_be_had_ends_a_job_in_one_line(capsys, monkeypatch, tmp_path, error):
+    monkeypatch.delenv("HYDRA_FULL_ERROR", raising=False)
+    lock = tmp_path / ".locks" / "rec0.hdf5.lock"
+    with pytest.raises(SystemExit) as exit_, user_errors_in_one_line():
+        raise error(f"{lock}: the way out")
+    assert exit_.value.code == 2
+    assert capsys.readouterr().err == f"{lock}: the way out\n"
 
 
 def run_script(tmp_path: Path, script: str, *overrides: str, full_error: bool = False) -> subprocess.CompletedProcess:
