@@ -21,6 +21,7 @@ from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from hydra.core.hydra_config import HydraConfig
 from hydra.experimental.callback import Callback
 from hydra.utils import get_class
 from mlflow.entities import RunTag
@@ -33,6 +34,9 @@ from evsteer.paths import CHECKOUT
 from evsteer.training.store import create_store
 
 log = logging.getLogger(__name__)
+
+COMMAND_ENV = "EVSTEER_COMMAND"  # the command a run records as the one that launched it (evsteer-reproduce sets it)
+TRAIN_ENTRY_POINTS = ("evsteer-train", "train.py")  # sys.argv[0] of evsteer-train and python -m evsteer.training.train
 
 # Keys that say where things go or how fast they run, not what is computed: left out of ``config_hash``.
 BOOKKEEPING_KEYS = (
@@ -81,6 +85,7 @@ class CreateExperiment(Callback):
     jobs start (jobs launched apart, by hand or by a scheduler, are serialised by the store's lock instead)."""
 
     def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
+        os.environ.setdefault(COMMAND_ENV, launch_command())  # a launcher's job names the sweep's command
         ensure_experiment(config.logger.tracking_uri, config.logger.experiment_name, config.logger.artifact_location)
 
 
@@ -130,8 +135,15 @@ def code_version(paths: tuple[str, ...] = ("evsteer", "conf", "experiments")) ->
 
 
 def launch_command() -> str:
-    """The command that launched this run: the table command when evsteer-reproduce started it."""
-    return os.environ.get("EVSTEER_COMMAND") or "evsteer-train " + shlex.join(sys.argv[1:])
+    """The command that launched this run: the table command when evsteer-reproduce started it, the multirun
+    command in the job of a launcher that passes on the environment (``CreateExperiment`` puts it there), else this
+    process's command line, or in a worker of a launcher whose command line is its own (a Ray worker) this job's."""
+    command = os.environ.get(COMMAND_ENV)
+    if command:
+        return command
+    if Path(sys.argv[0]).name in TRAIN_ENTRY_POINTS or not HydraConfig.initialized():
+        return "evsteer-train " + shlex.join(sys.argv[1:])
+    return "evsteer-train " + shlex.join(HydraConfig.get().overrides.task)
 
 
 def run_tags(cfg: DictConfig) -> dict[str, str]:

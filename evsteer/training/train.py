@@ -34,6 +34,7 @@ from evsteer.paths import CONF_SOURCE
 from evsteer.probe import linear_probe
 from evsteer.schema import check_ranges
 from evsteer.training import tracking
+from evsteer.training.claims import claim_cell
 from evsteer.training.datamodule import SteeringDataModule
 from evsteer.training.module import NonFiniteMetricsError, SteeringRegressor
 from evsteer.training.signals import Killed, StopOnSignals
@@ -157,7 +158,7 @@ def train(cfg: DictConfig) -> dict[str, float]:
     SIGTERM or SIGINT ends the run KILLED and raises ``Killed`` (exit code 128 + signal number); NaN or infinite
     metrics end it FAILED (``NonFiniteMetricsError``)."""
     check_config(cfg)
-    with StopOnSignals() as stop:
+    with StopOnSignals() as stop, claim_cell(cfg):  # a table cell: no other sweep trains its config meanwhile
         return _train(cfg, stop)
 
 

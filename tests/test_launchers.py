@@ -1,0 +1,210 @@
+"""The Hydra launchers of the optional extras run our sweeps end to end on the smoke preset: joblib (processes on one
+machine), submitit_local (the SLURM launcher's path, run here) and Ray (a local head on 127.0.0.1 standing in for a
+cluster), each landing FINISHED runs in MLflow; ``evsteer-reproduce`` passes a launcher on; and two sweeps of one
+table run at once never train a cell twice (``evsteer.training.claims``).
+
+The jobs read one synthetic dataset and sample cache, prepared once for the module, so that they time training."""
+
+from __future__ import annotations
+
+import os
+import secrets
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from collections import Counter
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from mlflow.tracking import MlflowClient
+
+SWEEP = ["preset=smoke", "model=pilotnet", "seed=0,1"]  # two cells, the cheapest model
+# Table 1's grid narrowed to two PilotNet cells at one integration time (one sample cache).
+TABLE = ["table1", "preset=smoke", "model=pilotnet", "init=random", "modality.window_ms=50", "seeds=2"]
+RAY_START_S = 60
+
+
+@pytest.fixture(scope="module")
+def data_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The smoke dataset's day_sun recording and its sample cache for the smoke preset, made once."""
+    root = tmp_path_factory.mktemp("launch-data")
+    out = subprocess.run(
+        [sys.executable, "-m", "evsteer.cli.prepare", "+preset=smoke", "subset=day_sun", "preparation=cpu"]
+        + [f"paths.root_dir={root}"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert out.returncode == 0, out.stderr[-3000:]
+    return root / "data"
+
+
+def free_ports(n: int) -> list[int]:
+    sockets = [socket.socket() for _ in range(n)]
+    for s in sockets:
+        s.bind(("127.0.0.1", 0))
+    ports = [s.getsockname()[1] for s in sockets]
+    for s in sockets:
+        s.close()
+    return ports
+
+
+@pytest.fixture(scope="module")
+def ray_head() -> Iterator[tuple[str, dict[str, str]]]:
+    """A Ray head on 127.0.0.1 with free ports and its own token (Ray 2.61 has token authentication on by default),
+    started with this interpreter (its workers then import this checkout), stopped at the end; yields the address
+    and the environment a client needs."""
+    folder = Path(tempfile.mkdtemp(prefix="ray", dir="/tmp"))  # short: Ray's socket paths must fit in 107 bytes
+    token = folder / "auth_token"
+    token.write_text(secrets.token_hex(32))
+    env = {**os.environ, "RAY_AUTH_TOKEN_PATH": str(token)}
+    port, client_port, dashboard_port = free_ports(3)
+    head = subprocess.Popen(
+        [sys.executable, "-m", "ray.scripts.scripts", "start", "--head", "--block", "--node-ip-address=127.0.0.1"]
+        + [f"--port={port}", f"--ray-client-server-port={client_port}", f"--dashboard-port={dashboard_port}"]
+        + ["--num-cpus=2", "--include-dashboard=false", "--disable-usage-stats", f"--temp-dir={folder / 't'}"],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,  # its own process group: stopped as one at the end
+    )
+    try:
+        wait_for_ray(f"127.0.0.1:{port}", env, head)
+        yield f"127.0.0.1:{port}", env
+    finally:
+        stop_group(head)
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+def wait_for_ray(address: str, env: dict[str, str], head: subprocess.Popen) -> None:
+    deadline = time.monotonic() + RAY_START_S
+    while time.monotonic() < deadline:
+        assert head.poll() is None, head.stdout.read()[-3000:]
+        probe = subprocess.run(
+            [sys.executable, "-m", "ray.scripts.scripts", "status", f"--address={address}"],
+            env=env,
+            capture_output=True,
+            timeout=RAY_START_S,
+        )
+        if probe.returncode == 0:
+            return
+        time.sleep(1)
+    raise AssertionError(f"no Ray head at {address} after {RAY_START_S} s")
+
+
+def stop_group(process: subprocess.Popen) -> None:
+    """SIGTERM to the process and its group (``ray start --block`` stops the Ray processes it started), then
+    SIGKILL to what is left of the group after 30 s."""
+    os.killpg(process.pid, signal.SIGTERM)
+    try:
+        process.wait(timeout=30)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        process.wait()
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:
+        try:
+            os.killpg(process.pid, 0)
+        except ProcessLookupError:
+            return
+        time.sleep(0.5)
+    os.killpg(process.pid, signal.SIGKILL)
+
+
+def launcher_args(launcher: str, request: pytest.FixtureRequest) -> tuple[list[str], dict[str, str]]:
+    """The overrides that choose ``launcher`` (two jobs at once) and the environment its jobs need."""
+    if launcher == "joblib":
+        return ["hydra/launcher=joblib", "hydra.launcher.n_jobs=2"], dict(os.environ)
+    if launcher == "submitit_local":
+        return ["hydra/launcher=submitit_local", "hydra.launcher.timeout_min=10"], dict(os.environ)
+    address, env = request.getfixturevalue("ray_head")
+    return ["hydra/launcher=ray_cluster", f"hydra.launcher.ray.init.address={address}"], env
+
+
+def store(root: Path) -> tuple[MlflowClient, list]:
+    client = MlflowClient(tracking_uri=f"sqlite:///{root}/mlflow.db")
+    return client, client.search_runs([e.experiment_id for e in client.search_experiments()])
+
+
+def run(args: list[str], env: dict[str, str]) -> subprocess.CompletedProcess:
+    return subprocess.run(args, env=env, capture_output=True, text=True, timeout=600)
+
+
+LAUNCHERS = [
+    "joblib",
+    pytest.param("submitit_local", marks=pytest.mark.slow),
+    pytest.param("ray", marks=pytest.mark.slow),
+]
+
+
+@pytest.mark.parametrize("launcher", LAUNCHERS)
+def test_a_launcher_runs_a_two_cell_sweep_to_finished_runs(launcher, data_dir, tmp_path, request):
+    """Each job trains in its own process (not the launching one) and records the command that launched it."""
+    overrides, env = launcher_args(launcher, request)
+    args = ["-m", *overrides, *SWEEP, f"paths.root_dir={tmp_path}", f"paths.data_dir={data_dir}"]
+    out = run([sys.executable, "-m", "evsteer.training.train", *args], env)
+    assert out.returncode == 0, out.stderr[-3000:]
+    _, runs = store(tmp_path)
+    assert sorted(r.data.tags["seed"] for r in runs) == ["0", "1"]
+    assert all(r.info.status == "FINISHED" and "test/rmse_deg" in r.data.metrics for r in runs)
+    pids = {r.data.tags["pid"] for r in runs}
+    assert str(os.getpid()) not in pids and len({r.data.tags["host"] for r in runs}) == 1
+    commands = {r.data.tags["command"] for r in runs}
+    if launcher == "ray":  # a Ray worker's command line is Ray's: each run names its own job
+        task = " ".join(a for a in args[1:] if not a.startswith("hydra"))
+        assert commands == {"evsteer-train " + task.replace("seed=0,1", f"seed={s}") for s in (0, 1)}
+    else:  # the launcher's processes inherit the sweep's command
+        assert commands == {"evsteer-train " + " ".join(args)}
+    for r in runs:
+        assert (Path(r.data.params["paths.output_dir"]) / "test_predictions.csv").is_file()
+
+
+def reproduce(root: Path, overrides: list[str], env: dict[str, str]) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "evsteer.cli.reproduce", *TABLE, *overrides, f"paths.root_dir={root}"],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+def finish(process: subprocess.Popen) -> tuple[str, str]:
+    stdout, stderr = process.communicate(timeout=600)
+    assert process.returncode == 0, stderr[-3000:]
+    return stdout, stderr
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("launcher", ["joblib", "submitit_local", "ray"])
+def test_reproduce_passes_a_launcher_on(launcher, data_dir, tmp_path, request):
+    overrides, env = launcher_args(launcher, request)
+    stdout, _ = finish(reproduce(tmp_path, [*overrides, f"paths.data_dir={data_dir}"], env))
+    assert "2 runs in the grid, 2 to train, 0 already finished" in stdout
+    _, runs = store(tmp_path)
+    assert sorted(r.data.tags["seed"] for r in runs) == ["0", "1"] and all(r.info.status == "FINISHED" for r in runs)
+    assert "Sweep: table1-" in (tmp_path / "results" / "table1.md").read_text()
+
+
+def test_two_reproduce_runs_of_one_table_at_once_train_each_cell_once(data_dir, tmp_path):
+    """Both sweeps start with nothing finished and mean to train both cells; each cell is trained once, by one of
+    them, and the other waits for its claim and adopts the run: every run counts in both sweeps. (Hydra's basic
+    launcher, one job after another: the claims are the same with any launcher, and it starts no worker
+    processes.)"""
+    overrides = [f"paths.data_dir={data_dir}"]
+    first, second = (reproduce(tmp_path, overrides, dict(os.environ)) for _ in range(2))
+    outputs = [finish(first), finish(second)]
+    for stdout, _ in outputs:
+        assert "2 runs in the grid, 2 to train, 0 already finished" in stdout
+    _, runs = store(tmp_path)
+    assert all(n == 1 for n in Counter(r.data.tags["config_hash"] for r in runs).values()) and len(runs) == 2
+    assert all(r.info.status == "FINISHED" for r in runs)
+    sweeps = {s for r in runs for s in r.data.tags["sweeps"].split(",")}
+    assert len(sweeps) == 2 and all(len(r.data.tags["sweeps"].split(",")) == 2 for r in runs)
+    assert sum("another sweep is training this config" in stderr + stdout for stdout, stderr in outputs) >= 1
