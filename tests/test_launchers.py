@@ -54,15 +54,27 @@ def free_ports(n: int) -> list[int]:
     return ports
 
 
-@pytest.fixture(scope="module")
-def ray_head() -> Iterator[tuple[str, dict[str, str]]]:
-    """A Ray head on 127.0.0.1 with free ports and its own token (Ray 2.61 has token authentication on by default),
-    started with this interpreter (its workers then import this checkout), stopped at the end; yields the address
-    and the environment a client needs."""
-    folder = Path(tempfile.mkdtemp(prefix="ray", dir="/tmp"))  # short: Ray's socket paths must fit in 107 bytes
+def write_token(folder: Path) -> Path:
+    """A Ray authentication token (Ray 2.61 has token authentication on by default), for RAY_AUTH_TOKEN_PATH: else
+    Ray makes one in ~/.ray."""
     token = folder / "auth_token"
     token.write_text(secrets.token_hex(32))
-    env = {**os.environ, "RAY_AUTH_TOKEN_PATH": str(token)}
+    return token
+
+
+def short_temporary_folder(request: pytest.FixtureRequest) -> Path:
+    """A folder for Ray's files, removed at the end: short, as Ray's socket paths must fit in 107 bytes."""
+    folder = Path(tempfile.mkdtemp(prefix="ray", dir="/tmp"))
+    request.addfinalizer(lambda: shutil.rmtree(folder, ignore_errors=True))
+    return folder
+
+
+@pytest.fixture(scope="module")
+def ray_head(request: pytest.FixtureRequest) -> Iterator[tuple[str, dict[str, str]]]:
+    """A Ray head on 127.0.0.1 with free ports and its own token, started with this interpreter (its workers then
+    import this checkout), stopped at the end; yields the address and the environment a client needs."""
+    folder = short_temporary_folder(request)
+    env = {**os.environ, "RAY_AUTH_TOKEN_PATH": str(write_token(folder))}
     port, client_port, dashboard_port = free_ports(3)
     head = subprocess.Popen(
         [sys.executable, "-m", "ray.scripts.scripts", "start", "--head", "--block", "--node-ip-address=127.0.0.1"]
@@ -79,7 +91,6 @@ def ray_head() -> Iterator[tuple[str, dict[str, str]]]:
         yield f"127.0.0.1:{port}", env
     finally:
         stop_group(head)
-        shutil.rmtree(folder, ignore_errors=True)
 
 
 def wait_for_ray(address: str, env: dict[str, str], head: subprocess.Popen) -> None:
@@ -99,15 +110,15 @@ def wait_for_ray(address: str, env: dict[str, str], head: subprocess.Popen) -> N
 
 
 def stop_group(process: subprocess.Popen) -> None:
-    """SIGTERM to the process and its group (``ray start --block`` stops the Ray processes it started), then
-    SIGKILL to what is left of the group after 30 s."""
-    os.killpg(process.pid, signal.SIGTERM)
+    """SIGTERM to the process (``ray start --block`` then stops the Ray processes it started, in order: a SIGTERM to
+    all of them at once leaves it waiting for the gone GCS), then SIGKILL to what is left of its group."""
+    process.terminate()
     try:
-        process.wait(timeout=30)
+        process.wait(timeout=60)
     except subprocess.TimeoutExpired:
         process.kill()
         process.wait()
-    deadline = time.monotonic() + 30
+    deadline = time.monotonic() + 10
     while time.monotonic() < deadline:
         try:
             os.killpg(process.pid, 0)
@@ -123,6 +134,13 @@ def launcher_args(launcher: str, request: pytest.FixtureRequest) -> tuple[list[s
         return ["hydra/launcher=joblib", "hydra.launcher.n_jobs=2"], dict(os.environ)
     if launcher == "submitit_local":
         return ["hydra/launcher=submitit_local", "hydra.launcher.timeout_min=10"], dict(os.environ)
+    if launcher == "ray_local":  # the driver starts a Ray of its own, stopped when it exits
+        folder = short_temporary_folder(request)
+        env = {**os.environ, "RAY_AUTH_TOKEN_PATH": str(write_token(folder))}
+        return ["hydra/launcher=ray", "+hydra.launcher.ray.init.num_cpus=2"] + [
+            f"+hydra.launcher.ray.init._temp_dir={folder / 't'}",
+            "+hydra.launcher.ray.init.include_dashboard=false",
+        ], env
     address, env = request.getfixturevalue("ray_head")
     return ["hydra/launcher=ray_cluster", f"hydra.launcher.ray.init.address={address}"], env
 
@@ -140,6 +158,7 @@ LAUNCHERS = [
     "joblib",
     pytest.param("submitit_local", marks=pytest.mark.slow),
     pytest.param("ray", marks=pytest.mark.slow),
+    pytest.param("ray_local", marks=pytest.mark.slow),
 ]
 
 
