@@ -128,8 +128,9 @@ def stop_group(process: subprocess.Popen) -> None:
     os.killpg(process.pid, signal.SIGKILL)
 
 
-def launcher_args(launcher: str, request: pytest.FixtureRequest) -> tuple[list[str], dict[str, str]]:
-    """The overrides that choose ``launcher`` (two jobs at once) and the environment its jobs need."""
+def launcher_args(launcher: str, request: pytest.FixtureRequest, by_env: bool = False) -> tuple[list[str], dict]:
+    """The overrides that choose ``launcher`` (two jobs at once) and the environment its jobs need; ``by_env``: the
+    Ray cluster's address in RAY_ADDRESS rather than in an override."""
     if launcher == "joblib":
         return ["hydra/launcher=joblib", "hydra.launcher.n_jobs=2"], dict(os.environ)
     if launcher == "submitit_local":
@@ -142,6 +143,8 @@ def launcher_args(launcher: str, request: pytest.FixtureRequest) -> tuple[list[s
             "+hydra.launcher.ray.init.include_dashboard=false",
         ], env
     address, env = request.getfixturevalue("ray_head")
+    if by_env:
+        return ["hydra/launcher=ray_cluster"], {**env, "RAY_ADDRESS": address}
     return ["hydra/launcher=ray_cluster", f"hydra.launcher.ray.init.address={address}"], env
 
 
@@ -203,7 +206,7 @@ def finish(process: subprocess.Popen) -> tuple[str, str]:
 @pytest.mark.slow
 @pytest.mark.parametrize("launcher", ["joblib", "submitit_local", "ray"])
 def test_reproduce_passes_a_launcher_on(launcher, data_dir, tmp_path, request):
-    overrides, env = launcher_args(launcher, request)
+    overrides, env = launcher_args(launcher, request, by_env=True)
     stdout, _ = finish(reproduce(tmp_path, [*overrides, f"paths.data_dir={data_dir}"], env))
     assert "2 runs in the grid, 2 to train, 0 already finished" in stdout
     _, runs = store(tmp_path)
