@@ -178,6 +178,7 @@ def workspace(tmp_path) -> Path:
     write(real / "rec1487417411.hdf5", 10_000)
     (real / "manifest.csv").write_text("file,subset,seed,duration_s,config_hash\nrec1487417411.hdf5,day,,60,\n")
     write(ws / "results/table1.md"), write(ws / "mlflow.db", 4000), write(ws / "mlflow.db.lock", 0)
+    write(ws / "mlflow.db.claims/0123abcd.lock", 0)  # a table cell's claim (evsteer.training.claims)
     write(ws / "mlartifacts/synthetic/1/a/artifacts/x.csv")
     return ws
 
@@ -251,6 +252,7 @@ def test_clean_data_and_mlflow_only_when_asked_and_never_real_recordings(workspa
         f"data/cache/samples/.rec1490000000-2.{os.getpid()}-0123abcd.tmp.h5"  # --force: even the recent cache
     ]
     assert not {"mlflow.db", "mlflow.db.lock"} & left and not (workspace / "mlartifacts").exists()
+    assert not (workspace / "mlflow.db.claims").exists()
     assert kept_lines(lines) == [] and lines[-1].startswith("evsteer-clean: removed ")
 
 

@@ -190,15 +190,17 @@ def artifact_folder(logger: DictConfig) -> Path | None:
 
 def mlflow_store(ws: Workspace) -> tuple[list[Item], list[Kept]]:
     """The MLflow store of ``logger.tracking_uri`` where it is a SQLite file: the file, its lock, SQLite's side
-    files and the artifact folder; a store that is no SQLite file (a server's) stays, never touched here, and so
-    does an artifact folder that holds the workspace itself."""
-    from evsteer.training.store import lock_file, sqlite_file  # mlflow (seconds to import) only with --mlflow
+    files, the table cells' claims (``evsteer.training.claims``) and the artifact folder; a store that is no SQLite
+    file (a server's) stays, never touched here, and so does an artifact folder that holds the workspace itself."""
+    from evsteer.training.claims import claims_dir  # mlflow (seconds to import) only with --mlflow
+    from evsteer.training.store import lock_file, sqlite_file
 
     uri, kind = str(ws.logger.tracking_uri), "MLflow store"
     database = sqlite_file(uri)
     if database is None:
         return [], [Kept(uri, kind, "a server's store, not a SQLite file: evsteer-clean never touches it")]
     paths = [database, lock_file(database), *(database.with_name(database.name + s) for s in SQLITE_SIDE_FILES)]
+    paths.append(claims_dir(uri, ws.root))
     kept = []
     artifacts = artifact_folder(ws.logger)
     if artifacts is not None and ws.root.resolve().is_relative_to(artifacts.resolve()):
