@@ -60,3 +60,5 @@ hydra:
   callbacks:
     create_experiment:
       _target_: evsteer.training.tracking.CreateExperiment
+    die_with_sweep:  # a launcher's worker process (joblib) dies with the sweep's process
+      _target_: evsteer.training.signals.DieWithSweep

@@ -230,3 +230,55 @@ def test_two_reproduce_runs_of_one_table_at_once_train_each_cell_once(data_dir, 
     sweeps = {s for r in runs for s in r.data.tags["sweeps"].split(",")}
     assert len(sweeps) == 2 and all(len(r.data.tags["sweeps"].split(",")) == 2 for r in runs)
     assert sum("another sweep is training this config" in stderr + stdout for stdout, stderr in outputs) >= 1
+
+
+def children(pid: int) -> list[int]:
+    """The live child processes of ``pid`` (from /proc: Linux)."""
+    kids = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            state, ppid = stat.read_text().rsplit(")", 1)[1].split()[:2]
+        except OSError:
+            continue
+        if int(ppid) == pid and state not in ("Z", "X"):
+            kids.append(int(stat.parent.name))
+    return kids
+
+
+def alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state not in ("Z", "X")
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc; the kernel's parent-death signal")
+def test_joblib_workers_die_with_a_killed_sweep(data_dir, tmp_path):
+    """SIGKILL of the sweep's process (which no handler sees) takes its training workers with it."""
+    log = tmp_path / "sweep.log"
+    args = ["-m", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2", *SWEEP, f"paths.root_dir={tmp_path}"]
+    with open(log, "w") as out:
+        sweep = subprocess.Popen(
+            [sys.executable, "-m", "evsteer.training.train", *args, f"paths.data_dir={data_dir}"],
+            stdout=out,
+            stderr=subprocess.STDOUT,
+        )
+    workers: list[int] = []
+    try:
+        deadline = time.monotonic() + 120
+        while log.read_text().count("Seed set to") < 2:  # both jobs have started (their workers set the signal)
+            assert sweep.poll() is None and time.monotonic() < deadline, log.read_text()[-3000:]
+            time.sleep(0.2)
+        workers = [p for p in children(sweep.pid) if "popen_loky" in Path(f"/proc/{p}/cmdline").read_text()]
+        assert len(workers) == 2
+        sweep.kill()
+        sweep.wait(timeout=30)
+        deadline = time.monotonic() + 10
+        while any(alive(p) for p in workers) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not any(alive(p) for p in workers)
+    finally:
+        for pid in [sweep.pid, *workers]:
+            if alive(pid):
+                os.kill(pid, signal.SIGKILL)

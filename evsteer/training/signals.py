@@ -9,9 +9,16 @@ once.
 
 from __future__ import annotations
 
+import os
 import signal
 import threading
 from types import FrameType, TracebackType
+from typing import Any
+
+from hydra.experimental.callback import Callback
+from omegaconf import DictConfig
+
+from evsteer.common import LAUNCHER_PID, die_with_launcher
 
 STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT)
 
@@ -64,3 +71,17 @@ class StopOnSignals:
         killed = self.killed()
         if killed is not None:
             raise killed
+
+
+class DieWithSweep(Callback):
+    """Hydra callback: a job that a launcher runs in a child process of the sweep's own (joblib's workers) dies with
+    the sweep's process, even by SIGKILL, so that a stopped sweep (``evsteer-reproduce`` stops its sweep process)
+    leaves no job training unowned. Jobs whose parent is another process (a SLURM step, a Ray worker, submitit's
+    local controller) are left to their scheduler."""
+
+    def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
+        os.environ[LAUNCHER_PID] = str(os.getpid())
+
+    def on_job_start(self, config: DictConfig, **kwargs: Any) -> None:
+        if os.environ.get(LAUNCHER_PID) == str(os.getppid()):
+            die_with_launcher()
