@@ -14,6 +14,7 @@ import logging
 import os
 import sys
 import warnings
+from contextlib import nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -39,6 +40,7 @@ from evsteer.paths import CONF_SOURCE
 from evsteer.probe import linear_probe
 from evsteer.schema import check_ranges
 from evsteer.training import tracking
+from evsteer.training.claims import claim_cell
 from evsteer.training.datamodule import SteeringDataModule
 from evsteer.training.module import NonFiniteMetricsError, SteeringRegressor
 from evsteer.training.signals import Killed, StopOnSignals
@@ -217,7 +219,9 @@ def train(cfg: DictConfig) -> dict[str, float]:
     SIGTERM or SIGINT ends the run KILLED and raises ``Killed`` (exit code 128 + signal number); NaN or infinite
     metrics end it FAILED (``NonFiniteMetricsError``)."""
     check_config(cfg)
-    with StopOnSignals() as stop:
+    # A table cell: no other sweep trains its config meanwhile; the other DDP processes start inside rank zero's claim.
+    claim = claim_cell(cfg) if launched_as_global_zero() else nullcontext()
+    with StopOnSignals() as stop, claim:
         return _train(cfg, stop)
 
 
