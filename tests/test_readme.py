@@ -34,6 +34,13 @@ TOOLS = (
     "evsteer-reproduce evsteer-table evsteer-clean pytest mlflow ruff"
 )
 
+LAUNCHER = " paths.root_dir={tmp} --cfg hydra | grep -q "  # the launcher a sweep of this command would run on
+PLUGINS = {
+    "parallel": "hydra_plugins.hydra_joblib_launcher",
+    "slurm": "hydra_plugins.hydra_submitit_launcher",
+    "ray": "hydra_plugins.hydra_ray_launcher, ray",
+}
+
 # README command (its comment stripped) -> what is appended to make it light ...
 APPEND = {
     "evsteer-probe subset=day_sun modality=events": CFG,
@@ -50,8 +57,15 @@ APPEND = {
     "evsteer-card": " dataset.size=smoke --out {tmp} --probe-seconds 1",  # the smoke dataset, 1 s probe drives
     **{
         f"python benchmarks/{name}.py": HELP
-        for name in ("run_all", "bench_decode", "bench_synth", "bench_prepare", "bench_train")
+        for name in ("run_all", "bench_decode", "bench_synth", "bench_prepare", "bench_train", "bench_store")
     },
+    # Scaling out: the real runs are in tests/test_ddp.py, test_launchers.py, test_mlflow_server.py
+    "evsteer-train preset=paper trainer.devices=4 trainer.strategy=ddp data.batch_size=8 "
+    "trainer.sync_batchnorm=true": CFG,
+    "evsteer-train preset=smoke model=pilotnet model.net.batch_norm=false trainer.devices=2 trainer.strategy=ddp": CFG,
+    "export TRACKING=http://127.0.0.1:5000": "",
+    "mlflow server --port 5000 --backend-store-uri sqlite:///$PWD/srv/mlflow.db "
+    "--artifacts-destination $PWD/srv/art": HELP,
 }
 # ... or the command run in its place; {tmp} is a fresh folder.
 REPLACE = {
@@ -63,9 +77,41 @@ REPLACE = {
     "evsteer-reproduce table1": f"{TABLE} table=table1{CFG}",
     "evsteer-reproduce table3 seeds=3": f"{TABLE} table=table3 seed=2{CFG}",
     "evsteer-reproduce learning_curve seeds=3": f"{TABLE} table=learning_curve seed=2{CFG}",
-    # the SLURM launcher is a plugin installed apart (README, Scaling out): the rest of the config is composed
     "evsteer-reproduce table2 dataset=ddd17 preset=paper preparation=paper hydra/launcher=submitit_slurm": f"{TABLE} "
-    f"table=table2 dataset=ddd17 preset=paper preparation=paper{CFG}",
+    f"table=table2 dataset=ddd17 preset=paper preparation=paper hydra/launcher=submitit_slurm{CFG}",
+    # Scaling out: each launcher's config is composed (--cfg hydra names its class; -m cannot be combined with --cfg)
+    **{f'pip install -e ".[{extra}]"': f'.venv/bin/python -c "import {module}"' for extra, module in PLUGINS.items()},
+    "evsteer-train -m hydra/launcher=joblib hydra.launcher.n_jobs=2 preset=smoke model=pilotnet,resnet18": (
+        f"evsteer-train hydra/launcher=joblib hydra.launcher.n_jobs=2 preset=smoke{LAUNCHER}JoblibLauncher"
+    ),
+    "evsteer-train -m hydra/launcher=submitit_local preset=smoke model=pilotnet,resnet18": (
+        f"evsteer-train hydra/launcher=submitit_local preset=smoke{LAUNCHER}LocalLauncher"
+    ),
+    "evsteer-reproduce table2 preset=paper hydra/launcher=submitit_slurm hydra.launcher.gpus_per_node=1": (
+        f"{TABLE} table=table2 preset=paper hydra/launcher=submitit_slurm{LAUNCHER}SlurmLauncher"
+    ),
+    "python -c 'import secrets; print(secrets.token_hex(32))' > /tmp/ray_token && "
+    "export RAY_AUTH_TOKEN_PATH=/tmp/ray_token": "python -c 'import secrets' && export RAY_AUTH_TOKEN_PATH={tmp}/t",
+    "python -m ray.scripts.scripts start --head --block --node-ip-address=127.0.0.1 --port=6379 --num-cpus=2 &": (
+        "python -m ray.scripts.scripts start --help >/dev/null"
+    ),
+    "RAY_ADDRESS=127.0.0.1:6379 evsteer-train -m hydra/launcher=ray_cluster preset=smoke model=pilotnet seed=0,1": (
+        f"evsteer-train hydra/launcher=ray_cluster preset=smoke{LAUNCHER}RayLauncher"
+    ),
+    "evsteer-train -m hydra/launcher=ray +hydra.launcher.ray.remote.num_gpus=1 trainer=gpu model=resnet18,resnet50": (
+        f"evsteer-train hydra/launcher=ray +hydra.launcher.ray.remote.num_gpus=1 trainer=gpu{LAUNCHER}'num_gpus: 1'"
+    ),
+    # a server URI: the experiment takes the server's artifact root
+    "evsteer-reproduce table1 preset=smoke hydra/launcher=joblib hydra.launcher.n_jobs=2 "
+    "logger.tracking_uri=$TRACKING": f"{TABLE} table=table1 preset=smoke logger.tracking_uri=http://127.0.0.1:5000"
+    " paths.root_dir={tmp} --cfg job --resolve | grep -q 'artifact_location: null'",
+    "evsteer-table table1 --tracking-uri $TRACKING": "evsteer-table" + HELP,
+    "evsteer-prepare dataset.size=smoke subset=all & evsteer-prepare dataset.size=smoke subset=all & wait": (
+        "evsteer-prepare dataset.size=smoke subset=all" + CFG
+    ),
+    "evsteer-reproduce table1 preset=smoke model=pilotnet init=random modality.window_ms=50 seeds=2 &": (
+        f"{TABLE} table=table1 preset=smoke model=pilotnet init=random modality.window_ms=50 seed=1{CFG}"
+    ),
     "evsteer-reproduce all": "command -v evsteer-reproduce",  # the tables one by one: each has its line above
     "evsteer-table table1 [--sweep ID] [--force]": "evsteer-table" + HELP,
     'pip install "evsteer[davis]"': '.venv/bin/python -c "import aedat"',  # installed with dev, as the README says
