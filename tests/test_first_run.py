@@ -89,7 +89,8 @@ def synth_log(root) -> list[str]:
 def test_a_synthetic_generation_log_has_no_per_update_lines(root, synth_log):
     assert len(synth_log) < 200
     assert synth_log[-1] == str(root / "data" / "synthetic" / "smoke" / "manifest.csv")
-    assert not any("rec1490000000.hdf5" in line for line in synth_log)  # no nested per-recording bars
+    recording = [line for line in synth_log if "rec1490000000.hdf5" in line]
+    assert len(recording) == 1 and "generating" in recording[0]  # one line it is made in, no nested per-recording bar
 
 
 def test_a_training_log_is_short_and_warns_once_at_the_start_of_a_fallback_run(root, synth_log):
