@@ -158,7 +158,6 @@ class TrainerSchema:
     num_nodes: int = bounded(ge=1)
     strategy: str = MISSING  # auto (one device), ddp, ddp_spawn, ...: Lightning's strategy names
     sync_batchnorm: bool = MISSING
-    use_distributed_sampler: bool = MISSING
     max_epochs: int = bounded(ge=1)
     limit_train_batches: Number = bounded(gt=0)
     limit_val_batches: Number = bounded(ge=0)

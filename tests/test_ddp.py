@@ -23,7 +23,7 @@ from omegaconf import OmegaConf
 from evsteer.tables.spec import compose_job
 from evsteer.training.datamodule import EpochBatches
 from evsteer.training.tracking import HASHED_AWAY_FROM, config_hash
-from evsteer.training.train import ConfigError, check_config, train
+from evsteer.training.train import ConfigError, check_config, relaunches_command, train
 
 BATCH, EVAL_BATCH = 6, 8  # one process; each of the two gets half
 # Measured: 2 processes against 1, 2 epochs of 2 steps, the largest relative difference of a loss or an RMSE is
@@ -145,6 +145,41 @@ def test_new_trainer_keys_at_their_defaults_keep_the_config_hash(tmp_path):
     assert config_hash(cfg) == config_hash(before)
     cfg.trainer.num_nodes = 2
     assert config_hash(cfg) != config_hash(before)
+
+
+# Computed at 828eb2c, before the trainer had strategy, num_nodes and sync_batchnorm: stores made then keep their cells.
+HASHES_BEFORE_DDP = {
+    ("preset=smoke",): "d27bba84809ab1ce",
+    (): "c147ad070e9d8baa",
+    ("preset=paper", "preparation=paper"): "fe15bfec5e08ef9f",
+    ("table=table1", "preset=smoke", "model=pilotnet"): "a6c1771494c68016",
+}
+
+
+@pytest.mark.parametrize("overrides", list(HASHES_BEFORE_DDP))
+def test_config_hashes_are_those_of_the_code_before_ddp(overrides):
+    assert config_hash(compose_job([*overrides, "paths.root_dir=/tmp/h"])) == HASHES_BEFORE_DDP[overrides]
+
+
+@pytest.mark.parametrize(
+    "strategy, devices, relaunches",
+    [
+        ("ddp", 2, True),
+        ("ddp_find_unused_parameters_true", 2, True),
+        ("fsdp", 2, True),
+        ("deepspeed", 2, True),
+        ("auto", 2, True),
+        ("auto", "[0,1]", True),
+        ("ddp_spawn", 2, False),
+        ("ddp_fork", 2, False),
+        ("ddp", 1, False),
+        ("auto", "[0]", False),
+        ("auto", "auto", False),  # on the CPU: one device
+    ],
+)
+def test_the_strategies_that_start_copies_of_the_command_are_known(strategy, devices, relaunches):
+    trainer = compose_job([f"trainer.strategy={strategy}", f"trainer.devices={devices}"]).trainer
+    assert relaunches_command(trainer) is relaunches
 
 
 def test_sync_batchnorm_on_the_cpu_is_refused_before_any_work(tmp_path):

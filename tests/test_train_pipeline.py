@@ -65,7 +65,9 @@ def test_smoke_run_leaves_a_finished_mlflow_run(tmp_path, data_dir):
         prepare(cfg.dataset, cfg.subset.name, cfg.modality, cfg.preparation), cfg.probe.grid, cfg.probe.alphas
     )
     assert probe.metrics() == {k: v for k, v in run.data.metrics.items() if k.startswith("probe/")}  # the same data
-    assert len(client.get_metric_history(run.info.run_id, "val/rmse_deg")) == 1  # one epoch
+    (val,) = client.get_metric_history(run.info.run_id, "val/rmse_deg")  # one epoch
+    (test,) = client.get_metric_history(run.info.run_id, "test/rmse_deg")
+    assert test.step >= val.step > 0  # one process tests with the fit's own trainer: at the fit's last step
 
     artifacts = {a.path for a in client.list_artifacts(run.info.run_id)}
     assert {"config.yaml", "test_predictions.csv", "prepared_data.json"} <= artifacts

@@ -9,7 +9,6 @@ devices: 1                  # per node; with devices > 1 set strategy too (ddp, 
 num_nodes: 1
 strategy: auto
 sync_batchnorm: false       # true: BatchNorm statistics over all processes' parts of each batch, as on one device
-use_distributed_sampler: false  # the datamodule shards each batch itself: data.batch_size is per device
 max_epochs: 100
 limit_train_batches: 2000   # the released code: epochs of at most 2000 steps
 limit_val_batches: 1.0

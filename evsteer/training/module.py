@@ -130,15 +130,17 @@ class SteeringRegressor(pl.LightningModule):
         return np.asarray(self.denormalize(pred), dtype=np.float64)
 
     def _whole_split(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(index, prediction, truth) of the epoch's samples on every process, each sample once, in index order:
-        under DDP each process evaluates its own part of the split, and the metrics must be those of the whole
-        split, the same on every process (``ModelCheckpoint`` and ``EarlyStopping`` monitor them on each)."""
-        arrays = tuple(torch.cat(t).numpy() for t in zip(*self._outputs))
+        """(index, prediction, truth) of the epoch's samples on every process, each sample once: under DDP each
+        process evaluates its own part of the split, and the metrics must be those of the whole split, the same on
+        every process (``ModelCheckpoint`` and ``EarlyStopping`` monitor them on each); gathered in index order,
+        one process's in the order it evaluated them."""
+        local = tuple(torch.cat(t).numpy() for t in zip(*self._outputs)) if self._outputs else None
         self._outputs.clear()
-        if self.trainer.world_size > 1:  # parts of unequal sizes: all_gather_object, not self.all_gather
-            parts: list = [None] * self.trainer.world_size
-            torch.distributed.all_gather_object(parts, arrays)
-            arrays = tuple(np.concatenate(column) for column in zip(*parts))
+        if self.trainer.world_size == 1:
+            return local
+        parts: list = [None] * self.trainer.world_size  # of unequal sizes: all_gather_object, not self.all_gather
+        torch.distributed.all_gather_object(parts, local)
+        arrays = tuple(np.concatenate(column) for column in zip(*(part for part in parts if part is not None)))
         _, first = np.unique(arrays[0], return_index=True)  # a distributed sampler would pad parts with repeats
         index, pred, truth = (column[first] for column in arrays)
         return index, pred, truth

@@ -14,6 +14,7 @@ import logging
 import os
 import sys
 import warnings
+from collections.abc import Sequence
 from contextlib import nullcontext
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,6 +30,7 @@ from hydra.utils import instantiate
 from mlflow.tracking import MlflowClient
 from omegaconf import DictConfig, OmegaConf
 from pytorch_lightning.loggers import MLFlowLogger
+from pytorch_lightning.strategies import ParallelStrategy, StrategyRegistry
 from pytorch_lightning.utilities import rank_zero_only
 
 from evsteer.common import die_with_launcher
@@ -81,10 +83,30 @@ def check_config(cfg: DictConfig) -> None:
         )
 
 
+def device_count(trainer: DictConfig) -> int:
+    """How many devices of a node ``trainer.devices`` names: a count, a list of indices, or ``auto``/-1 (every GPU
+    of the machine, one CPU)."""
+    devices = trainer.devices
+    if isinstance(devices, str) and devices.strip().lstrip("-").isdigit():
+        devices = int(devices)
+    if devices in ("auto", -1):
+        return 1 if trainer.accelerator == "cpu" else max(1, torch.cuda.device_count())
+    return len(devices) if isinstance(devices, Sequence) and not isinstance(devices, str) else int(devices)
+
+
 def relaunches_command(trainer: DictConfig) -> bool:
-    """Whether Lightning starts the other DDP processes as copies of this command: ``ddp``, which ``auto`` picks
-    for several devices, but not ``ddp_spawn``."""
-    return trainer.strategy == "ddp" or (trainer.strategy == "auto" and trainer.devices != 1)
+    """Whether Lightning starts the other processes as copies of this command: for several devices, ``auto`` (it
+    picks ``ddp``) and every parallel strategy that does not spawn or fork its processes from this one (``ddp``,
+    ``ddp_find_unused_parameters_true``, ``fsdp``, ``deepspeed``, ...); not ``ddp_spawn`` or ``ddp_fork``."""
+    if device_count(trainer) * trainer.num_nodes <= 1:
+        return False
+    if trainer.strategy == "auto":
+        return True
+    if trainer.strategy not in StrategyRegistry:  # a strategy object or an unknown name: Lightning says
+        return False
+    entry = StrategyRegistry[trainer.strategy]
+    start = entry["init_params"].get("start_method")
+    return issubclass(entry["strategy"], ParallelStrategy) and start not in ("spawn", "fork", "forkserver")
 
 
 def launched_as_global_zero() -> bool:
@@ -149,13 +171,30 @@ def init_weights(cfg: DictConfig) -> InitWeights:
         return InitWeights(unavailable=f"ImageNet weights unavailable: {exc.problem}. {exc.remedy}")
 
 
-def evaluation_trainer(cfg: DictConfig, **kwargs: Any) -> pl.Trainer:
-    """A trainer on one device of this process, for the best checkpoint's test and training-split evaluation after
-    the fit on ``trainer.devices``: exact over the whole splits for any number of training processes (DDP would
-    evaluate each process's part; ``ddp_spawn`` would keep its workers' predictions), as Lightning advises. Its
-    evaluation batches are those of all training processes together, so that ``limit_test_batches`` and
-    ``limit_predict_batches`` count the samples they count on one device."""
-    return instantiate(cfg.trainer, devices=1, num_nodes=1, strategy="auto", sync_batchnorm=False, **kwargs)
+def evaluation_after_fit(
+    cfg: DictConfig, trainer: pl.Trainer, datamodule: SteeringDataModule, trainer_kwargs: dict[str, Any]
+) -> tuple[pl.Trainer, str]:
+    """The trainer and the checkpoint that test the best model after the fit. One process: the fit's own trainer
+    and Lightning's ``best``. Several: a trainer on one device of this process (the first of ``trainer.devices``),
+    exact over the whole splits (DDP would evaluate each process's part; ``ddp_spawn`` would keep its workers'
+    predictions), as Lightning advises; its evaluation batches are those of all training processes together, so
+    that ``limit_test_batches`` and ``limit_predict_batches`` count the samples they count on one device, and it
+    continues the fit's loop counters, so that its metrics are logged at the step and epoch where one process
+    logs them."""
+    if trainer.world_size == 1:
+        return trainer, "best"
+    if trainer.checkpoint_callback is None:
+        raise ConfigError(
+            "a run on several processes tests its best checkpoint, which needs callbacks.model_checkpoint: keep it"
+        )
+    devices = cfg.trainer.devices
+    one = [devices[0]] if isinstance(devices, Sequence) and not isinstance(devices, str) else 1
+    datamodule.eval_batch_size *= trainer.world_size
+    evaluator = instantiate(
+        cfg.trainer, devices=one, num_nodes=1, strategy="auto", sync_batchnorm=False, **trainer_kwargs
+    )
+    evaluator.fit_loop.load_state_dict(trainer.fit_loop.state_dict())  # it logs at the fit's last step and epoch
+    return evaluator, trainer.checkpoint_callback.best_model_path
 
 
 def training_split_metrics(
@@ -267,6 +306,7 @@ def _train(cfg: DictConfig, stop: StopOnSignals) -> dict[str, float]:
         "callbacks": callbacks,
         "default_root_dir": str(output_dir),
         "enable_progress_bar": progress,
+        "use_distributed_sampler": False,  # the datamodule shards each batch itself: data.batch_size is per device
     }
     trainer = instantiate(cfg.trainer, **trainer_kwargs)
     if not trainer.is_global_zero:
@@ -281,9 +321,7 @@ def _train(cfg: DictConfig, stop: StopOnSignals) -> dict[str, float]:
         leave_process_group()
         stop.check()
         client.update_run(run_id, status="RUNNING")  # fit's teardown marked the run finished; the test is to come
-        best = trainer.checkpoint_callback.best_model_path
-        datamodule.eval_batch_size *= trainer.world_size  # one device evaluates the batches of all: the same samples
-        evaluator = evaluation_trainer(cfg, **trainer_kwargs)
+        evaluator, best = evaluation_after_fit(cfg, trainer, datamodule, trainer_kwargs)
         evaluator.test(module, datamodule=datamodule, ckpt_path=best)
         stop.check()
         test = {k: float(v) for k, v in evaluator.callback_metrics.items() if k.startswith("test/")}
