@@ -277,7 +277,8 @@ def remove_stale_temporaries(folder: str | os.PathLike, pattern: str = "*") -> l
 
 
 class LockTimeoutError(TimeoutError):
-    """A job waited ``EVSTEER_LOCK_TIMEOUT_S`` for another job's product in vain; the message names the lock."""
+    """A job waited ``EVSTEER_LOCK_TIMEOUT_S`` in vain for another job's product or table cell; the message names
+    the lock."""
 
 
 def lock_path(product: str | os.PathLike) -> Path:
@@ -298,13 +299,18 @@ def lock_timeout() -> float:
         ) from None
 
 
-def product_lock(product: str | os.PathLike) -> FileLock:
-    """The lock of ``product`` (not yet taken): an ``fcntl.flock`` lock, which the kernel releases when its holder
-    dies, however. No soft fallback where the file system lacks flock: a lock file that outlives a killed holder
-    would block every later job, so such a file system is an error (``acquire``)."""
-    path = lock_path(product)
+def file_lock(path: str | os.PathLike) -> FileLock:
+    """A lock at ``path`` (not yet taken; its folder made): an ``fcntl.flock`` lock, which the kernel releases when
+    its holder dies, however. No soft fallback where the file system lacks flock: a lock file that outlives a killed
+    holder would block every later job, so such a file system is an error (``take_if_free``, ``wait_for``)."""
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     return FileLock(path, fallback_to_soft=False)
+
+
+def product_lock(product: str | os.PathLike) -> FileLock:
+    """The lock of ``product`` (``lock_path``), not yet taken (``file_lock``)."""
+    return file_lock(lock_path(product))
 
 
 class LockUnsupportedError(OSError):
@@ -313,11 +319,13 @@ class LockUnsupportedError(OSError):
 
 
 NO_FLOCK = {errno.ENOSYS, errno.ENOLCK, errno.EOPNOTSUPP}  # flock(2) on a file system that has none
+DATA_FOLDERS = "paths.data_dir and preparation.cache_dir"  # the folders of the products' locks (``product_lock``)
 
 
 @contextmanager
-def _flock_explained(lock: FileLock) -> Iterator[None]:
-    """Turn the error of a file system without ``flock`` into one line that names the lock file and the fix."""
+def _flock_explained(lock: FileLock, folders: str) -> Iterator[None]:
+    """Turn the error of a file system without ``flock`` into one line that names the lock file and the fix: mount
+    it with locking, or move ``folders`` (the config keys of the lock's folder) to a file system that locks."""
     try:
         yield
     except OSError as exc:
@@ -326,40 +334,48 @@ def _flock_explained(lock: FileLock) -> Iterator[None]:
         raise LockUnsupportedError(
             exc.errno,
             f"{lock.lock_file}: the file system does not lock files ({os.strerror(exc.errno)}), and parallel jobs "
-            f"need its locks to make each dataset and cache file once: mount it with locking (NFSv4, or NFSv3 with "
-            f"lockd; Lustre with -o flock), or put paths.data_dir and preparation.cache_dir on one that locks",
+            f"need its locks to make each shared file once and train each table cell once: mount it with locking "
+            f"(NFSv4, or NFSv3 with lockd; Lustre with -o flock), or put {folders} on one that locks",
         ) from None
 
 
-def _take_if_free(lock: FileLock) -> bool:
+def take_if_free(lock: FileLock, folders: str = DATA_FOLDERS) -> bool:
+    """Take ``lock`` if no job holds it; ``folders``: the config keys that place it, for the error of a file system
+    without locks."""
     try:
-        with _flock_explained(lock):
+        with _flock_explained(lock, folders):
             lock.acquire(blocking=False)
     except Timeout:
         return False
     return True
 
 
-def acquire(lock: FileLock, product: str | os.PathLike) -> None:
-    """Take ``lock`` of ``product``, saying so in the log when another job holds it and the wait begins."""
-    if _take_if_free(lock):
-        return
-    log.info("waiting for %s: another job is making it (lock %s)", product, lock.lock_file)
+def wait_for(lock: FileLock, held: str, folders: str = DATA_FOLDERS) -> None:
+    """Take ``lock``, waiting for the job that holds it at most ``EVSTEER_LOCK_TIMEOUT_S``; ``held`` names what
+    that job holds (for the error when the wait runs out), ``folders`` as for ``take_if_free``."""
     timeout = lock_timeout()
     try:
-        with _flock_explained(lock):
+        with _flock_explained(lock, folders):
             lock.acquire(timeout=timeout)
     except Timeout:
         raise LockTimeoutError(
-            f"{lock.lock_file}: another job held the lock of {product} for more than {LOCK_TIMEOUT}={timeout:g} s; "
+            f"{lock.lock_file}: another job held {held} for more than {LOCK_TIMEOUT}={timeout:g} s; "
             f"if that job is stuck, stop it (its lock is released when it ends), or raise {LOCK_TIMEOUT}"
         ) from None
+
+
+def acquire(lock: FileLock, product: str | os.PathLike) -> None:
+    """Take ``lock`` of ``product``, saying so in the log when another job holds it and the wait begins."""
+    if take_if_free(lock):
+        return
+    log.info("waiting for %s: another job is making it (lock %s)", product, lock.lock_file)
+    wait_for(lock, f"the lock of {product}")
 
 
 def lock_is_free(lock_file: str | os.PathLike) -> bool:
     """Whether no job holds ``lock_file`` now (it is taken and given back at once to find out)."""
     lock = FileLock(lock_file, fallback_to_soft=False)
-    if not _take_if_free(lock):
+    if not take_if_free(lock):
         return False
     lock.release()
     return True
@@ -369,7 +385,7 @@ def remove_lock_if_free(lock_file: str | os.PathLike) -> bool:
     """Remove ``lock_file`` unless a job holds it; removed while held here, so that no job takes it meanwhile (a job
     that was about to take it finds the file unlinked, and filelock opens it again)."""
     lock = FileLock(lock_file, fallback_to_soft=False)
-    if not _take_if_free(lock):
+    if not take_if_free(lock):
         return False
     try:
         Path(lock_file).unlink(missing_ok=True)
@@ -404,7 +420,7 @@ def make_once(
     died: the kernel releases its locks). Only ``make`` may take another lock, one that nothing holds while it
     waits (the manifest's). Returns the results of the ``make`` calls that ran (none, one or two)."""
     locks = [product_lock(product(item)) for item in items]
-    taken = [_take_if_free(lock) for lock in locks]
+    taken = [take_if_free(lock) for lock in locks]
     results = []
     try:
         results += _make_missing([item for item, got in zip(items, taken) if got], missing, make)
