@@ -281,6 +281,11 @@ class LockTimeoutError(TimeoutError):
     the lock."""
 
 
+class EnvSettingError(ValueError):
+    """An ``EVSTEER_*`` environment variable holds a value that evsteer cannot use; the message names the variable,
+    the value and the fix."""
+
+
 def lock_path(product: str | os.PathLike) -> Path:
     """The lock file of ``product``: ``<folder>/.locks/<name>.lock``, out of the way of globs for the products
     and of the temporaries' names, and in the product's own folder (so on its file system)."""
@@ -294,7 +299,7 @@ def lock_timeout() -> float:
     try:
         return float(value)
     except ValueError:
-        raise ValueError(
+        raise EnvSettingError(
             f"{LOCK_TIMEOUT}={value!r}: not a number of seconds (unset it to wait as long as it takes)"
         ) from None
 

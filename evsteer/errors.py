@@ -22,7 +22,7 @@ from hydra._internal.utils import run_and_report
 from hydra.errors import ConfigCompositionException, MissingConfigException, OverrideParseException
 from omegaconf.errors import MissingMandatoryValue, OmegaConfBaseException, ValidationError
 
-from evsteer.common import DiskSpaceError, LockTimeoutError, LockUnsupportedError
+from evsteer.common import DiskSpaceError, EnvSettingError, LockTimeoutError, LockUnsupportedError
 
 USAGE_ERROR = 2  # the exit status of a usage mistake, as argparse gives
 FULL_ERROR = "HYDRA_FULL_ERROR"
@@ -34,9 +34,17 @@ class UserError(Exception):
 
 
 COMPOSITION_ERRORS = (ConfigCompositionException, OverrideParseException)
-# A full disk (the user frees it), a lock waited on past EVSTEER_LOCK_TIMEOUT_S, a file system without locks: the
-# message names the folder or lock file and the way out.
-JOB_ERRORS = (UserError, ValidationError, MissingMandatoryValue, DiskSpaceError, LockTimeoutError, LockUnsupportedError)
+# A full disk (the user frees it), a lock waited on past EVSTEER_LOCK_TIMEOUT_S, a file system without locks, an
+# EVSTEER_* value of the wrong kind: the message names the folder, lock file or variable and the way out.
+JOB_ERRORS = (
+    UserError,
+    ValidationError,
+    MissingMandatoryValue,
+    DiskSpaceError,
+    LockTimeoutError,
+    LockUnsupportedError,
+    EnvSettingError,
+)
 _hydra_asked_to_raise = False  # set while reports_user_errors has set FULL_ERROR for Hydra, not the user
 
 

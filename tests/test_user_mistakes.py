@@ -14,7 +14,7 @@ from omegaconf import OmegaConf
 from prepare_helpers import compose_cfg, prepare_config, write_dataset
 
 from evsteer.cli.reproduce import main as reproduce_main
-from evsteer.common import LockTimeoutError, LockUnsupportedError
+from evsteer.common import LOCK_TIMEOUT, LockTimeoutError, LockUnsupportedError, lock_timeout
 from evsteer.data.manifest import ManifestError, read_manifest
 from evsteer.errors import UserError, one_line, user_errors_in_one_line
 from evsteer.schema import RangeError, check_ranges
@@ -222,6 +222,18 @@ def test_a_lock_that_cannot_be_had_ends_a_job_in_one_line(capsys, monkeypatch, t
         raise error(f"{lock}: the way out")
     assert exit_.value.code == 2
     assert capsys.readouterr().err == f"{lock}: the way out\n"
+
+
+def test_a_lock_timeout_that_is_no_number_ends_a_job_in_one_line(capsys, monkeypatch):
+    monkeypatch.delenv("HYDRA_FULL_ERROR", raising=False)
+    monkeypatch.setenv(LOCK_TIMEOUT, "10min")
+    with pytest.raises(SystemExit) as exit_, user_errors_in_one_line():
+        lock_timeout()
+    assert exit_.value.code == 2
+    assert (
+        capsys.readouterr().err
+        == f"{LOCK_TIMEOUT}='10min': not a number of seconds (unset it to wait as long as it takes)\n"
+    )
 
 
 def run_script(tmp_path: Path, script: str, *overrides: str, full_error: bool = False) -> subprocess.CompletedProcess:
