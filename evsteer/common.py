@@ -150,6 +150,22 @@ def launch_dying_with_me(environ: Mapping[str, str]) -> dict[str, str]:
     return {**environ, LAUNCHER_PID: str(os.getpid())}
 
 
+def set_environ(name: str, value: str) -> Callable[[], None]:
+    """Set ``os.environ[name]`` to ``value`` for a while: the function returned puts back what was there before, or
+    unsets it (a Hydra callback sets a variable for a sweep's jobs, and a later sweep in the process must not see
+    it)."""
+    previous = os.environ.get(name)
+    os.environ[name] = value
+
+    def restore() -> None:
+        if previous is None:
+            os.environ.pop(name, None)
+        else:
+            os.environ[name] = previous
+
+    return restore
+
+
 def parallel_map(
     fn: Callable[[Job], Result], jobs: Sequence[Job], n_jobs: int | str = 1, desc: str = "", unit: str = "job"
 ) -> list[Result]:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 import secrets
+import shlex
 import shutil
 import signal
 import socket
@@ -22,6 +23,11 @@ from pathlib import Path
 
 import pytest
 from mlflow.tracking import MlflowClient
+
+from evsteer.common import LAUNCHER_PID
+from evsteer.tables.spec import compose_job
+from evsteer.training.signals import DieWithSweep
+from evsteer.training.tracking import COMMAND_ENV, CreateExperiment
 
 SWEEP = ["preset=smoke", "model=pilotnet", "seed=0,1"]  # two cells, the cheapest model
 # Table 1's grid narrowed to two PilotNet cells at one integration time (one sample cache).
@@ -282,3 +288,27 @@ def test_joblib_workers_die_with_a_killed_sweep(data_dir, tmp_path):
         for pid in [sweep.pid, *workers]:
             if alive(pid):
                 os.kill(pid, signal.SIGKILL)
+
+
+def test_a_sweep_takes_its_command_and_pid_out_of_the_environment_when_it_ends(tmp_path, monkeypatch):
+    """Two sweeps in one process (the Hydra callbacks' calls, in order): the second records its own command, not
+    the first's, and after both the environment is as before (a command set by evsteer-reproduce stays)."""
+    cfg = compose_job([f"paths.root_dir={tmp_path}"])
+    monkeypatch.delenv(COMMAND_ENV, raising=False)
+    monkeypatch.delenv(LAUNCHER_PID, raising=False)
+    for argv in (["evsteer-train", "-m", "seed=0,1"], ["evsteer-train", "-m", "seed=2,3"]):
+        monkeypatch.setattr(sys, "argv", argv)
+        callbacks = [CreateExperiment(), DieWithSweep()]
+        for callback in callbacks:
+            callback.on_multirun_start(cfg)
+        assert os.environ[COMMAND_ENV] == "evsteer-train " + shlex.join(argv[1:])
+        assert os.environ[LAUNCHER_PID] == str(os.getpid())
+        for callback in callbacks:
+            callback.on_multirun_end(cfg)
+        assert COMMAND_ENV not in os.environ and LAUNCHER_PID not in os.environ
+    monkeypatch.setenv(COMMAND_ENV, "evsteer-reproduce table1")
+    sweep = CreateExperiment()
+    sweep.on_multirun_start(cfg)
+    assert os.environ[COMMAND_ENV] == "evsteer-reproduce table1"
+    sweep.on_multirun_end(cfg)
+    assert os.environ[COMMAND_ENV] == "evsteer-reproduce table1"

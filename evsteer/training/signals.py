@@ -12,13 +12,14 @@ from __future__ import annotations
 import os
 import signal
 import threading
+from collections.abc import Callable
 from types import FrameType, TracebackType
 from typing import Any
 
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
 
-from evsteer.common import LAUNCHER_PID, die_with_launcher
+from evsteer.common import LAUNCHER_PID, die_with_launcher, set_environ
 
 STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT)
 
@@ -77,10 +78,16 @@ class DieWithSweep(Callback):
     """Hydra callback: a job that a launcher runs in a child process of the sweep's own (joblib's workers) dies with
     the sweep's process, even by SIGKILL, so that a stopped sweep (``evsteer-reproduce`` stops its sweep process)
     leaves no job training unowned. Jobs whose parent is another process (a SLURM step, a Ray worker, submitit's
-    local controller) are left to their scheduler."""
+    local controller) are left to their scheduler. The sweep's pid is in ``EVSTEER_LAUNCHER_PID`` while it runs."""
+
+    def __init__(self) -> None:
+        self._restore_pid: Callable[[], None] = lambda: None
 
     def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
-        os.environ[LAUNCHER_PID] = str(os.getpid())
+        self._restore_pid = set_environ(LAUNCHER_PID, str(os.getpid()))
+
+    def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
+        self._restore_pid()
 
     def on_job_start(self, config: DictConfig, **kwargs: Any) -> None:
         if os.environ.get(LAUNCHER_PID) == str(os.getppid()):

@@ -17,7 +17,7 @@ import shlex
 import socket
 import subprocess
 import sys
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -29,7 +29,7 @@ from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
 from omegaconf import DictConfig, OmegaConf
 
-from evsteer.common import START_TIME_SLACK_S, process_start_time, stable_hash
+from evsteer.common import START_TIME_SLACK_S, process_start_time, set_environ, stable_hash
 from evsteer.paths import CHECKOUT
 from evsteer.training.store import create_store
 
@@ -86,11 +86,18 @@ def ensure_experiment(tracking_uri: str, name: str, artifact_location: str | Non
 
 class CreateExperiment(Callback):
     """Hydra callback: create the store and the experiment once in the launching process of a multirun, before its
-    jobs start (jobs launched apart, by hand or by a scheduler, are serialised by the store's lock instead)."""
+    jobs start (jobs launched apart, by hand or by a scheduler, are serialised by the store's lock instead). It also
+    puts the sweep's command in ``EVSTEER_COMMAND`` for the sweep's jobs, and takes it out when the sweep ends."""
+
+    def __init__(self) -> None:
+        self._restore_command: Callable[[], None] = lambda: None
 
     def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
-        os.environ.setdefault(COMMAND_ENV, launch_command())  # a launcher's job names the sweep's command
+        self._restore_command = set_environ(COMMAND_ENV, launch_command())  # a launcher's job names the command
         ensure_experiment(config.logger.tracking_uri, config.logger.experiment_name, config.logger.artifact_location)
+
+    def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
+        self._restore_command()
 
 
 def config_hash(cfg: DictConfig, exclude: Sequence[str] = BOOKKEEPING_KEYS) -> str:
