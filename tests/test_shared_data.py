@@ -6,17 +6,21 @@ from __future__ import annotations
 
 import errno
 import fcntl
+import inspect
 import os
 import re
 import signal
 import subprocess
 import sys
 import time
+import tomllib
 from collections import Counter
 from pathlib import Path
 
 import pytest
+from filelock import FileLock
 from hydra.utils import instantiate
+from packaging.version import Version
 
 from evsteer.common import LOCK_TIMEOUT, LOCKS_DIR, LockTimeoutError, LockUnsupportedError, lock_path, locked
 from evsteer.data.cache import cache_damage
@@ -24,6 +28,8 @@ from evsteer.data.manifest import read_manifest
 from evsteer.data.synthetic import SyntheticDataset, compose_config
 
 JOB_S = 120  # a job that takes longer is stuck on a lock
+PYPROJECT = Path(__file__).resolve().parents[1] / "pyproject.toml"
+FILELOCK_WITH_FALLBACK_TO_SOFT = Version("3.30.0")
 HOLDER = """import sys, time
 from evsteer.common import locked
 with locked(sys.argv[1]):
@@ -195,3 +201,12 @@ def test_a_file_system_without_flock_is_a_clear_error(tmp_path, monkeypatch):
     with pytest.raises(LockUnsupportedError, match=re.escape(str(lock_path(day))) + ".*mount it with locking"):
         dataset.generate(["day"])
     assert not day.exists()
+
+
+def test_the_filelock_floor_has_the_locks_without_a_soft_fallback():
+    """``common.file_lock`` passes ``fallback_to_soft=False``, which filelock 3.30.0 added (its changelog, PR 622;
+    3.29 has no such parameter): an install at a lower floor would fail at the first lock with a TypeError."""
+    (requirement,) = [r for r in tomllib.loads(PYPROJECT.read_text())["project"]["dependencies"] if "filelock" in r]
+    floor = Version(requirement.split(">=")[1].split(",")[0])
+    assert floor >= FILELOCK_WITH_FALLBACK_TO_SOFT, f"pyproject.toml: {requirement} allows a filelock without it"
+    assert "fallback_to_soft" in inspect.signature(FileLock.__init__).parameters  # the parameter as installed
