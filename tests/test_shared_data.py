@@ -112,6 +112,8 @@ def test_two_jobs_at_once_on_an_empty_folder_make_each_file_once(tmp_path):
     assert logged(outputs, "generating") == Counter(recordings)  # each recording made once, by one of the jobs
     assert logged(outputs, "preparing") == Counter(caches)  # each cache prepared once
     assert all(cache_damage(Path(c)) is None for c in caches)
+    waited = [w for out in outputs for w in re.findall(r"waiting for (\S+): another job is making it", out)]
+    assert waited, "the jobs never overlapped: neither waited for a lock the other held"
     summaries = [out[out.index("prepared {") :] for out in outputs]
     assert summaries[0].split('"prepared_now"')[0] == summaries[1].split('"prepared_now"')[0]  # the same samples
     assert not list(root.glob(".*.tmp*")) and not list(cache_dir.glob(".*.tmp*"))
