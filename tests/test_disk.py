@@ -275,6 +275,47 @@ def test_clean_mlflow_removes_the_configured_store_and_never_a_server(workspace)
     assert {"mlflow.db", "mlflow.db.lock", "mlartifacts/synthetic/1/a/artifacts/x.csv"} <= files(workspace)
 
 
+CLAIM_HOLDER = """import sys, time
+from pathlib import Path
+from evsteer.training.claims import claim
+with claim(Path(sys.argv[1]), "4567cdef", "table1 pilotnet/random seed 0"):
+    print("held", flush=True)
+    time.sleep(600)
+"""
+
+
+def test_clean_mlflow_keeps_the_claim_of_a_cell_that_a_sweep_is_training(workspace):
+    claims = workspace / "mlflow.db.claims"
+    holder = subprocess.Popen([sys.executable, "-c", CLAIM_HOLDER, str(claims)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        lines = clean(workspace, "--mlflow", "--force")
+        assert not (claims / "0123abcd.lock").exists() and (claims / "4567cdef.lock").is_file()  # the free one went
+        (kept,) = [line for line in kept_lines(lines) if "claim" in line]
+        assert kept.split()[:3] == ["kept", "lock", "file"]
+        assert kept.endswith(
+            f"{claims / '4567cdef.lock'} (a table cell's claim, held by a sweep training that cell now)"
+        )
+        assert not (workspace / "mlflow.db").exists()
+    finally:
+        holder.kill()
+        holder.wait(10)
+
+
+def test_clean_mlflow_judges_the_artifact_folder_by_its_resolved_name(workspace):
+    """A resolver around another folder that ends in the experiment's name: the folder it gives goes, not its
+    parent (the config's text alone would read as one folder per experiment)."""
+    store = workspace / "store"
+    write(store / "art/synthetic/1/x.csv"), write(store / "other.txt")
+    clean(
+        workspace,
+        "--mlflow",
+        f"+paths.art={store}/art",
+        f"logger.artifact_location='${{oc.select:paths.art,{store}/x/${{logger.experiment_name}}}}'",
+    )
+    assert not (store / "art").exists() and (store / "other.txt").is_file()
+
+
 def test_clean_with_a_bad_override_says_so_in_one_line_and_removes_nothing(workspace):
     before = files(workspace)
     out = run_clean(workspace, "preset=huge")

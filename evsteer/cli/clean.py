@@ -25,7 +25,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 from omegaconf.errors import OmegaConfBaseException
 
 from evsteer.common import (
@@ -43,7 +43,6 @@ from evsteer.tables.spec import compose_train
 
 ACTIVE_S = 600.0  # a run folder or cache changed this recently may belong to a running job
 SQLITE_SIDE_FILES = ("-journal", "-wal", "-shm")  # SQLite's own files beside a database: a new one would take them
-PER_EXPERIMENT = "/${logger.experiment_name}"  # an artifact_location ending so is one folder per experiment
 FORCE_HINT = "--force removes it"
 
 
@@ -209,18 +208,30 @@ def free_locks(folders: Iterable[Path], going: Iterable[Item]) -> tuple[list[Ite
 def artifact_folder(logger: DictConfig) -> Path | None:
     """Where the store's artifacts are: ``logger.artifact_location``, or the folder above it where the config
     gives one folder per experiment (``.../${logger.experiment_name}``, as by default); None where it is not set
-    (the store's own default place) or a URI (``s3://``, ``file://``: not a folder of this workspace's)."""
+    (the store's own default place) or a URI (``s3://``, ``file://``: not a folder of this workspace's). Judged by
+    the resolved folder's name, never by the config's text, which a resolver may wrap around another folder."""
     location = logger.artifact_location
     if location is None or "://" in str(location):
         return None
-    raw = str(OmegaConf.to_container(logger, resolve=False)["artifact_location"])
-    per_experiment = raw.rstrip("}").endswith(PER_EXPERIMENT.rstrip("}"))  # also as a resolver's last argument
+    per_experiment = Path(location).name == str(logger.experiment_name)  # as resolved: the text may hide it
     return Path(location).parent if per_experiment else Path(location)
+
+
+def free_claims(folder: Path) -> tuple[list[Item], list[Kept]]:
+    """The table cells' claims in ``folder`` (``evsteer.training.claims``) that no sweep holds now; a held one stays
+    (its sweep is training that cell), as the data's held locks do (``free_locks``)."""
+    items, kept = [], []
+    for lock in sorted(folder.glob("*.lock")):
+        if lock_is_free(lock):
+            items.append(Item(lock, "lock file", 0))
+        else:
+            kept.append(Kept(str(lock), "lock file", "a table cell's claim, held by a sweep training that cell now"))
+    return items, kept
 
 
 def mlflow_store(ws: Workspace) -> tuple[list[Item], list[Kept]]:
     """The MLflow store of ``logger.tracking_uri`` where it is a SQLite file: the file, its lock, SQLite's side
-    files, the table cells' claims (``evsteer.training.claims``) and the artifact folder; a store that is no SQLite
+    files, the table cells' free claims (``free_claims``) and the artifact folder; a store that is no SQLite
     file (a server's) stays, never touched here, and so does an artifact folder that holds the workspace itself."""
     from evsteer.training.claims import claims_dir  # mlflow (seconds to import) only with --mlflow
     from evsteer.training.store import lock_file, sqlite_file
@@ -230,14 +241,13 @@ def mlflow_store(ws: Workspace) -> tuple[list[Item], list[Kept]]:
     if database is None:
         return [], [Kept(uri, kind, "a server's store, not a SQLite file: evsteer-clean never touches it")]
     paths = [database, lock_file(database), *(database.with_name(database.name + s) for s in SQLITE_SIDE_FILES)]
-    paths.append(claims_dir(uri, ws.root))
-    kept = []
+    claims, kept = free_claims(claims_dir(uri, ws.root))
     artifacts = artifact_folder(ws.logger)
     if artifacts is not None and ws.root.resolve().is_relative_to(artifacts.resolve()):
         kept.append(Kept(str(artifacts), kind, "the artifact folder holds the workspace: remove its artifacts by hand"))
     elif artifacts is not None:
         paths.append(artifacts)
-    return [Item(p, kind, tree_bytes(p)) for p in paths if p.exists() or p.is_symlink()], kept
+    return [Item(p, kind, tree_bytes(p)) for p in paths if p.exists() or p.is_symlink()] + claims, kept
 
 
 def plan(ws: Workspace, data: bool, mlflow: bool, force: bool) -> tuple[list[Item], list[Kept]]:
@@ -342,6 +352,7 @@ def main(argv: list[str] | None = None) -> int:
         remove(items)
         datasets = {i.path.parent for i in items if i.kind == "synthetic dataset"}
         locks = {folder / LOCKS_DIR for folder in (*datasets, ws.cache)}
+        locks |= {i.path.parent for i in items if i.kind == "lock file"}  # a store's claims folder too
         remove_empty_folders([ws.root / "outputs", ws.root / "multirun"], datasets | locks)
     print("\n".join(report(items, kept, args.dry_run)))
     return 0
