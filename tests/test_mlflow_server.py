@@ -5,9 +5,6 @@ from it; nothing lost or duplicated, the artifacts held by the server and read b
 from __future__ import annotations
 
 import csv
-import os
-import signal
-import socket
 import subprocess
 import sys
 import time
@@ -16,6 +13,7 @@ from pathlib import Path
 
 import pytest
 from mlflow.tracking import MlflowClient
+from server_helpers import free_ports, stop_group
 
 from evsteer.cli.table import main as table_main
 from evsteer.tables.spec import compose_train
@@ -24,12 +22,6 @@ from evsteer.training.store import create_store, require_store
 BIN = Path(sys.executable).parent
 START_TIMEOUT_S = 180  # the server imports MLflow's whole app and builds its schema: slow on a loaded machine
 CELLS = {("10", "0"), ("10", "1"), ("50", "0"), ("50", "1")}  # (row = window in ms, seed)
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def wait_healthy(url: str, server: subprocess.Popen, log: Path) -> None:
@@ -46,28 +38,13 @@ def wait_healthy(url: str, server: subprocess.Popen, log: Path) -> None:
     pytest.fail(f"mlflow server did not answer {url}/health in {START_TIMEOUT_S} s:\n{log.read_text()[-3000:]}")
 
 
-def stop(server: subprocess.Popen) -> None:
-    """Stop the server and the workers it started (its own process group): SIGTERM, then SIGKILL."""
-    if server.poll() is None:
-        os.killpg(server.pid, signal.SIGTERM)
-        try:
-            server.wait(timeout=5)  # it holds nothing to save: the test reads the store before
-        except subprocess.TimeoutExpired:
-            os.killpg(server.pid, signal.SIGKILL)
-            server.wait()
-    try:
-        os.killpg(server.pid, signal.SIGKILL)  # a worker left behind by a server that exited by itself
-    except ProcessLookupError:
-        pass
-
-
 @pytest.fixture
 def mlflow_server(tmp_path):
     """The URL of a fresh ``mlflow server`` whose store and artifacts live in ``tmp_path/server``; stopped at the end,
     also when the test fails."""
     folder = tmp_path / "server"
     folder.mkdir()
-    url = f"http://127.0.0.1:{free_port()}"
+    url = f"http://127.0.0.1:{free_ports(1)[0]}"
     log = folder / "server.log"
     command = [str(BIN / "mlflow"), "server", "--host", "127.0.0.1", "--port", url.rsplit(":", 1)[1], "--workers", "1"]
     command += ["--backend-store-uri", f"sqlite:///{folder}/server.db", "--artifacts-destination", str(folder / "art")]
@@ -77,7 +54,7 @@ def mlflow_server(tmp_path):
         wait_healthy(url, server, log)
         yield url, folder
     finally:
-        stop(server)
+        stop_group(server, timeout_s=5, grace_s=0)  # it holds nothing to save: the test reads the store before
 
 
 def test_a_server_uri_makes_no_file_and_resolves_artifacts_to_the_server_root(tmp_path, monkeypatch):
