@@ -12,7 +12,6 @@ import secrets
 import shlex
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -23,6 +22,7 @@ from pathlib import Path
 
 import pytest
 from mlflow.tracking import MlflowClient
+from server_helpers import free_ports, stop_group
 
 from evsteer.common import LAUNCHER_PID
 from evsteer.tables.spec import compose_job
@@ -48,16 +48,6 @@ def data_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     )
     assert out.returncode == 0, out.stderr[-3000:]
     return root / "data"
-
-
-def free_ports(n: int) -> list[int]:
-    sockets = [socket.socket() for _ in range(n)]
-    for s in sockets:
-        s.bind(("127.0.0.1", 0))
-    ports = [s.getsockname()[1] for s in sockets]
-    for s in sockets:
-        s.close()
-    return ports
 
 
 def write_token(folder: Path) -> Path:
@@ -115,25 +105,6 @@ def wait_for_ray(address: str, env: dict[str, str], head: subprocess.Popen) -> N
     raise AssertionError(f"no Ray head at {address} after {RAY_START_S} s")
 
 
-def stop_group(process: subprocess.Popen) -> None:
-    """SIGTERM to the process (``ray start --block`` then stops the Ray processes it started, in order: a SIGTERM to
-    all of them at once leaves it waiting for the gone GCS), then SIGKILL to what is left of its group."""
-    process.terminate()
-    try:
-        process.wait(timeout=60)
-    except subprocess.TimeoutExpired:
-        process.kill()
-        process.wait()
-    deadline = time.monotonic() + 10
-    while time.monotonic() < deadline:
-        try:
-            os.killpg(process.pid, 0)
-        except ProcessLookupError:
-            return
-        time.sleep(0.5)
-    os.killpg(process.pid, signal.SIGKILL)
-
-
 def launcher_args(launcher: str, request: pytest.FixtureRequest, by_env: bool = False) -> tuple[list[str], dict]:
     """The overrides that choose ``launcher`` (two jobs at once) and the environment its jobs need; ``by_env``: the
     Ray cluster's address in RAY_ADDRESS rather than in an override."""
@@ -159,8 +130,23 @@ def store(root: Path) -> tuple[MlflowClient, list]:
     return client, client.search_runs([e.experiment_id for e in client.search_experiments()])
 
 
-def run(args: list[str], env: dict[str, str]) -> subprocess.CompletedProcess:
-    return subprocess.run(args, env=env, capture_output=True, text=True, timeout=600)
+def start(args: list[str], env: dict[str, str]) -> subprocess.Popen:
+    return subprocess.Popen(args, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def finish(process: subprocess.Popen) -> tuple[str, str]:
+    stdout, stderr = process.communicate(timeout=600)
+    assert process.returncode == 0, stderr[-3000:]
+    return stdout, stderr
+
+
+# What each launcher logs as it launches the sweep's jobs (the basic launcher: "Launching 2 jobs locally").
+LAUNCHED = {
+    "joblib": "Joblib.Parallel(n_jobs=2,backend=loky",
+    "submitit_local": "Submitit 'local' sweep output dir",
+    "ray": "Ray Launcher is launching 2 jobs",
+    "ray_local": "Ray Launcher is launching 2 jobs",
+}
 
 
 LAUNCHERS = [
@@ -173,16 +159,20 @@ LAUNCHERS = [
 
 @pytest.mark.parametrize("launcher", LAUNCHERS)
 def test_a_launcher_runs_a_two_cell_sweep_to_finished_runs(launcher, data_dir, tmp_path, request):
-    """Each job trains in its own process (not the launching one) and records the command that launched it."""
+    """The launcher launched the jobs, each trains in a process other than the sweep's own (the basic launcher would
+    train both in it), and each records the command that launched it."""
     overrides, env = launcher_args(launcher, request)
     args = ["-m", *overrides, *SWEEP, f"paths.root_dir={tmp_path}", f"paths.data_dir={data_dir}"]
-    out = run([sys.executable, "-m", "evsteer.training.train", *args], env)
-    assert out.returncode == 0, out.stderr[-3000:]
+    sweep = start([sys.executable, "-m", "evsteer.training.train", *args], env)
+    stdout, stderr = finish(sweep)
+    assert LAUNCHED[launcher] in stdout + stderr
+    if launcher == "submitit_local":  # submitit's own folder of each job's pickles and logs
+        assert len(list(tmp_path.glob("multirun/*/*/*/.submitit/*/*_result.pkl"))) == 2
     _, runs = store(tmp_path)
     assert sorted(r.data.tags["seed"] for r in runs) == ["0", "1"]
     assert all(r.info.status == "FINISHED" and "test/rmse_deg" in r.data.metrics for r in runs)
     pids = {r.data.tags["pid"] for r in runs}
-    assert str(os.getpid()) not in pids and len({r.data.tags["host"] for r in runs}) == 1
+    assert str(sweep.pid) not in pids and len({r.data.tags["host"] for r in runs}) == 1
     commands = {r.data.tags["command"] for r in runs}
     if launcher == "ray":  # a Ray worker's command line is Ray's: each run names its own job
         task = " ".join(a for a in args[1:] if not a.startswith("hydra"))
@@ -201,12 +191,6 @@ def reproduce(root: Path, overrides: list[str], env: dict[str, str]) -> subproce
         stderr=subprocess.PIPE,
         text=True,
     )
-
-
-def finish(process: subprocess.Popen) -> tuple[str, str]:
-    stdout, stderr = process.communicate(timeout=600)
-    assert process.returncode == 0, stderr[-3000:]
-    return stdout, stderr
 
 
 @pytest.mark.slow
