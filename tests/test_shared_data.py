@@ -6,17 +6,21 @@ from __future__ import annotations
 
 import errno
 import fcntl
+import inspect
 import os
 import re
 import signal
 import subprocess
 import sys
 import time
+import tomllib
 from collections import Counter
 from pathlib import Path
 
 import pytest
+from filelock import FileLock
 from hydra.utils import instantiate
+from packaging.version import Version
 
 from evsteer.common import LOCK_TIMEOUT, LOCKS_DIR, LockTimeoutError, LockUnsupportedError, lock_path, locked
 from evsteer.data.cache import cache_damage
@@ -24,6 +28,8 @@ from evsteer.data.manifest import read_manifest
 from evsteer.data.synthetic import SyntheticDataset, compose_config
 
 JOB_S = 120  # a job that takes longer is stuck on a lock
+PYPROJECT = Path(__file__).resolve().parents[1] / "pyproject.toml"
+FILELOCK_WITH_FALLBACK_TO_SOFT = Version("3.30.0")
 HOLDER = """import sys, time
 from evsteer.common import locked
 with locked(sys.argv[1]):
@@ -106,6 +112,8 @@ def test_two_jobs_at_once_on_an_empty_folder_make_each_file_once(tmp_path):
     assert logged(outputs, "generating") == Counter(recordings)  # each recording made once, by one of the jobs
     assert logged(outputs, "preparing") == Counter(caches)  # each cache prepared once
     assert all(cache_damage(Path(c)) is None for c in caches)
+    waited = [w for out in outputs for w in re.findall(r"waiting for (\S+): another job is making it", out)]
+    assert waited, "the jobs never overlapped: neither waited for a lock the other held"
     summaries = [out[out.index("prepared {") :] for out in outputs]
     assert summaries[0].split('"prepared_now"')[0] == summaries[1].split('"prepared_now"')[0]  # the same samples
     assert not list(root.glob(".*.tmp*")) and not list(cache_dir.glob(".*.tmp*"))
@@ -195,3 +203,12 @@ def test_a_file_system_without_flock_is_a_clear_error(tmp_path, monkeypatch):
     with pytest.raises(LockUnsupportedError, match=re.escape(str(lock_path(day))) + ".*mount it with locking"):
         dataset.generate(["day"])
     assert not day.exists()
+
+
+def test_the_filelock_floor_has_the_locks_without_a_soft_fallback():
+    """``common.file_lock`` passes ``fallback_to_soft=False``, which filelock 3.30.0 added (its changelog, PR 622;
+    3.29 has no such parameter): an install at a lower floor would fail at the first lock with a TypeError."""
+    (requirement,) = [r for r in tomllib.loads(PYPROJECT.read_text())["project"]["dependencies"] if "filelock" in r]
+    floor = Version(requirement.split(">=")[1].split(",")[0])
+    assert floor >= FILELOCK_WITH_FALLBACK_TO_SOFT, f"pyproject.toml: {requirement} allows a filelock without it"
+    assert "fallback_to_soft" in inspect.signature(FileLock.__init__).parameters  # the parameter as installed
