@@ -102,8 +102,14 @@ def test_two_gloo_processes_log_and_checkpoint_once_test_the_whole_split_and_equ
     reference, reference_checkpoints = one_process
     assert logged.keys() == reference.keys()
     for key, history in logged.items():  # each value logged once, at the steps one process logs it
-        assert [step for step, _ in history] == [step for step, _ in reference[key]], key
-        assert all(close(key, v, r) for (_, v), (_, r) in zip(history, reference[key])), (key, history, reference[key])
+        steps, values = [step for step, _ in reference[key]], [value for _, value in reference[key]]
+        if strategy == "ddp_spawn" and (key.startswith("test/") or key == "epoch"):
+            # Lightning's spawn launcher gives the run's own process the workers' weights and metrics, not their
+            # loop counters: the test after the fit is logged at step 0 and epoch 0 (README, Scaling out)
+            steps[-1] = 0
+            values[-1] = 0 if key == "epoch" else values[-1]
+        assert [step for step, _ in history] == steps, key
+        assert all(close(key, v, r) for (_, v), r in zip(history, values)), (key, history, reference[key])
 
     (run_dir,) = (tmp_path / "outputs" / "train").glob("*/*")
     assert sorted(p.name for p in run_dir.rglob("*.ckpt")) == reference_checkpoints == ["best-epoch001.ckpt"]
