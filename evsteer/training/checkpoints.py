@@ -46,7 +46,7 @@ class SlimCheckpoints(pl.Callback):
 
     It does so in ``on_fit_end``, before the logger's ``finalize`` logs the checkpoints (``logger.log_model=true``),
     so the artifact store too gets the slim best checkpoint only; the test and the training-split evaluation that
-    follow load it (``ckpt_path="best"`` needs the weights only)."""
+    follow load it (``ckpt_path="best"``, or its path after a fit on several processes: the weights only)."""
 
     def __init__(self, keep_last: bool = False) -> None:
         self.keep_last = keep_last
