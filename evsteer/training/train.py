@@ -83,6 +83,11 @@ def check_config(cfg: DictConfig) -> None:
         )
 
 
+def listed_devices(devices: Any) -> list | None:
+    """``trainer.devices`` as a list of device indices, or None where it is a count or ``auto``."""
+    return list(devices) if isinstance(devices, Sequence) and not isinstance(devices, str) else None
+
+
 def device_count(trainer: DictConfig) -> int:
     """How many devices of a node ``trainer.devices`` names: a count, a list of indices, or ``auto``/-1 (every GPU
     of the machine, one CPU)."""
@@ -91,7 +96,8 @@ def device_count(trainer: DictConfig) -> int:
         devices = int(devices)
     if devices in ("auto", -1):
         return 1 if trainer.accelerator == "cpu" else max(1, torch.cuda.device_count())
-    return len(devices) if isinstance(devices, Sequence) and not isinstance(devices, str) else int(devices)
+    listed = listed_devices(devices)
+    return len(listed) if listed is not None else int(devices)
 
 
 def relaunches_command(trainer: DictConfig) -> bool:
@@ -187,8 +193,8 @@ def evaluation_after_fit(
         raise ConfigError(
             "a run on several processes tests its best checkpoint, which needs callbacks.model_checkpoint: keep it"
         )
-    devices = cfg.trainer.devices
-    one = [devices[0]] if isinstance(devices, Sequence) and not isinstance(devices, str) else 1
+    listed = listed_devices(cfg.trainer.devices)
+    one = listed[:1] if listed is not None else 1
     datamodule.eval_batch_size *= trainer.world_size
     evaluator = instantiate(
         cfg.trainer, devices=one, num_nodes=1, strategy="auto", sync_batchnorm=False, **trainer_kwargs
