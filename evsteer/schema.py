@@ -81,6 +81,8 @@ class SignalsSchema:
 
 @dataclass
 class SplitSchema:
+    mode: str = one_of("alternating", "fraction")  # the paper's sequences, or Hu et al.'s share of each recording
+    train_fraction: Number = bounded(gt=0, lt=1)  # mode fraction: the first share of each recording trains
     train_s: Number = bounded(gt=0)
     test_s: Number = bounded(gt=0)
     guard_s: Number = bounded(ge=0)

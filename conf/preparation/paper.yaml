@@ -12,6 +12,8 @@ signals:
   steering: steering_wheel_angle
   speed: vehicle_speed
 split:
+  mode: alternating            # alternating train_s / test_s sequences; fraction: the first train_fraction of each
+  train_fraction: 0.7          # recording trains, the rest tests (Hu et al. 2020, preparation=ddd20)
   train_s: 40                  # alternating 40 s train / 20 s test sequences per recording
   test_s: 20
   guard_s: 0                   # open: drop windows within this many seconds of a train/test boundary, so that no

@@ -48,7 +48,8 @@ def prepare(dataset: DictConfig, subset: str, modality: DictConfig, preparation:
     cache_dir = Path(prep["cache_dir"])
     rotations = [bool(e.rotate180) for e in chosen]
     caches, timing = ensure_caches(files, spec, representation, cache_dir, prep["n_jobs"], rotations)
-    data = assemble(caches, spec, representation, rules)
+    cuts = [e.cuts_s for e in chosen]
+    data = assemble(caches, spec, representation, rules, cuts)
     data.info.update(
         {
             "dataset": str(dataset.name),
@@ -57,6 +58,7 @@ def prepare(dataset: DictConfig, subset: str, modality: DictConfig, preparation:
             "recordings": [str(f) for f in files],
             "subsets": [e.subset for e in chosen],
             "rotate180": rotations,
+            "cuts_s": cuts,
             "cache_dir": str(cache_dir),
             "prepared_now": len(timing) > 0,
             "prepare_timing_s": timing,

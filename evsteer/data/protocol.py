@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections import defaultdict
+from collections.abc import Sequence
 from dataclasses import asdict
 from pathlib import Path
 
@@ -12,16 +13,59 @@ import numpy as np
 from evsteer.data.representations import Representation
 from evsteer.data.samples import InputStore, PreparedData, SampleSet
 from evsteer.data.settings import CACHE_VERSION, PreparationError, Protocol, RecordingSpec
-from evsteer.data.split import LabelNormalizer, alternating_sequences, choose_validation, near_boundary
+from evsteer.data.split import (
+    VAL_PART,
+    LabelNormalizer,
+    alternating_sequences,
+    choose_validation,
+    fraction_parts,
+    near_boundary,
+    near_other_sequence,
+)
 
 SPLITS = ("train", "val", "test")
 
 
+def usable_span(t_start: np.ndarray, t_end: np.ndarray, cut_s: tuple[float, float], recording: str) -> tuple[int, int]:
+    """The time span [first, stop) µs of one recording's windows left by cutting ``cut_s`` = (seconds at the start,
+    seconds at the end) off it (a manifest's ``cut_start_s`` and ``cut_end_s``)."""
+    first = int(t_start[0]) + int(round(cut_s[0] * 1e6))
+    stop = int(t_end[-1]) - int(round(cut_s[1] * 1e6))
+    if not ((t_start >= first) & (t_end <= stop)).any():
+        raise PreparationError(
+            f"{recording}: cutting {cut_s[0]:g} s at the start and {cut_s[1]:g} s at the end leaves no "
+            f"{(t_end[0] - t_start[0]) / 1e3:g} ms window of its {(t_end[-1] - t_start[0]) / 1e6:.1f} s; "
+            "check cut_start_s and cut_end_s in the manifest"
+        )
+    return first, stop
+
+
+def sequences(
+    t_start: np.ndarray, t_end: np.ndarray, t_origin: int, span: tuple[int, int], protocol: Protocol
+) -> tuple[np.ndarray, np.ndarray]:
+    """Sequence id of each window of one recording (even: the training portion) and whether it lies within the
+    guard of another sequence, by the protocol's split mode."""
+    if protocol.split_mode == "fraction":
+
+        def part(t: np.ndarray) -> np.ndarray:
+            return fraction_parts(t, *span, protocol.train_fraction, protocol.val_fraction)
+
+        return part(t_start), near_other_sequence(t_start, t_end, part, protocol.guard_us)
+    local_seq, _ = alternating_sequences(t_start, t_origin, protocol.train_us, protocol.test_us)
+    return local_seq, near_boundary(t_start, t_end, t_origin, protocol.train_us, protocol.test_us, protocol.guard_us)
+
+
 def assemble(
-    caches: list[Path], spec: RecordingSpec, representation: Representation, protocol: Protocol
+    caches: list[Path],
+    spec: RecordingSpec,
+    representation: Representation,
+    protocol: Protocol,
+    cuts_s: Sequence[tuple[float, float]] | None = None,
 ) -> PreparedData:
     """The train/val/test samples of the cached recordings under ``protocol``, inputs scaled as fitted on the
-    training windows."""
+    training windows; ``cuts_s[i]`` = (seconds, seconds) cut off the start and the end of recording i (none by
+    default): its windows there are left out, and a fraction split divides what is left."""
+    cuts_s = [(0.0, 0.0)] * len(caches) if cuts_s is None else list(cuts_s)
     columns = defaultdict(list)
     input_rows, first_window = [], []
     sequence_base = 0
@@ -35,22 +79,26 @@ def assemble(
             input_rows.append(rows)
             first_window.append(int(np.argmax(has_input)))
             usable = f["label_valid"][:] & has_input
-            t_origin = int(f.attrs["t_origin_us"])
-            local_seq, is_train = alternating_sequences(t_start, t_origin, protocol.train_us, protocol.test_us)
-            usable &= ~near_boundary(t_start, t_end, t_origin, protocol.train_us, protocol.test_us, protocol.guard_us)
+            span = usable_span(t_start, t_end, cuts_s[r], str(f.attrs["recording"]))
+            local_seq, near = sequences(t_start, t_end, int(f.attrs["t_origin_us"]), span, protocol)
+            usable &= (t_start >= span[0]) & (t_end <= span[1]) & ~near
             columns["labels_deg"].append(f["steering_deg"][:])
             columns["speed_kmh"].append(f["speed_kmh"][:])
         columns["t_us"].append(t_end)
         columns["recording"].append(np.full(len(t_end), r, np.int32))
         columns["sequence"].append(local_seq + sequence_base)
         columns["window"].append(np.arange(len(t_end), dtype=np.int64))
-        columns["is_train"].append(is_train)
+        columns["is_train"].append(local_seq % 2 == 0)
+        columns["in_val_part"].append((local_seq == VAL_PART) & (protocol.split_mode == "fraction"))
         columns["usable"].append(usable)
         sequence_base += 2 * (int(local_seq.max()) // 2 + 1)  # ids stay unique across recordings, even = train
     c = {k: np.concatenate(v) for k, v in columns.items()}
     rng = np.random.default_rng(protocol.seed)
-    train_sequences = np.unique(c["sequence"][c["is_train"] & c["usable"]])
-    val_sequences = choose_validation(train_sequences, protocol.val_fraction, rng)
+    if protocol.split_mode == "fraction":
+        val_sequences = np.unique(c["sequence"][c["in_val_part"] & c["usable"]])
+    else:
+        train_sequences = np.unique(c["sequence"][c["is_train"] & c["usable"]])
+        val_sequences = choose_validation(train_sequences, protocol.val_fraction, rng)
     in_val = np.isin(c["sequence"], val_sequences)
     masks = {
         "train": c["is_train"] & ~in_val & c["usable"],

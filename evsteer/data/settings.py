@@ -111,6 +111,8 @@ class Protocol:
     trim_sigma: float
     seed: int
     mirror: float = 0.0  # probability that a training sample is served left-right mirrored
+    split_mode: str = "alternating"  # alternating train_us / test_us sequences, or "fraction" of each recording
+    train_fraction: float = 0.7  # mode "fraction": the first share of each recording's usable span trains
 
 
 def _filter(node: Mapping) -> SampleFilter:
@@ -165,4 +167,6 @@ def protocol(prep: Mapping) -> Protocol:
         trim_sigma=float(prep["trim_sigma"]),
         seed=int(prep["seed"]),
         mirror=float(prep["augment"]["mirror"]),
+        split_mode=str(split["mode"]),
+        train_fraction=float(split["train_fraction"]),
     )

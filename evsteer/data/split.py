@@ -1,8 +1,10 @@
 """The protocol on windows: alternating train/test sequences, a validation split of whole training sequences, the
-training filters, and the label normalisation (Maqueda et al., Sections 3.2.1 and 4.1)."""
+training filters, and the label normalisation (Maqueda et al., Sections 3.2.1 and 4.1); and the split of Hu et al.
+(ITSC 2020): the first share of each recording trains, the rest tests."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -30,16 +32,52 @@ def near_boundary(
     """Windows that come within ``guard_us`` of another sequence (as cut by ``alternating_sequences``): their
     label (taken after the window end) or a recurrent model's context (before its start) could reach across a
     train/test boundary. All False when ``guard_us`` is 0."""
+    return near_other_sequence(
+        t_start, t_end, lambda t: alternating_sequences(t, t_origin, train_us, test_us)[0], guard_us
+    )
+
+
+def near_other_sequence(
+    t_start: np.ndarray, t_end: np.ndarray, sequence_of: Callable[[np.ndarray], np.ndarray], guard_us: int
+) -> np.ndarray:
+    """Windows that come within ``guard_us`` of a time that ``sequence_of`` (times -> sequence ids) puts in another
+    sequence than their start. All False when ``guard_us`` is 0."""
     if guard_us < 0:
         raise ValueError(f"guard must be >= 0, got {guard_us} µs")
     t_start, t_end = np.asarray(t_start, np.int64), np.asarray(t_end, np.int64)
     if guard_us == 0 or len(t_start) == 0:
         return np.zeros(len(t_start), bool)
-    own, _ = alternating_sequences(t_start, t_origin, train_us, test_us)
+    own = sequence_of(t_start)
     # the recording's own start and end are no boundaries: nothing lies beyond them
-    before, _ = alternating_sequences(np.maximum(t_start - guard_us, t_start.min()), t_origin, train_us, test_us)
-    after, _ = alternating_sequences(np.minimum(t_end - 1 + guard_us, t_end.max() - 1), t_origin, train_us, test_us)
+    before = sequence_of(np.maximum(t_start - guard_us, t_start.min()))
+    after = sequence_of(np.minimum(t_end - 1 + guard_us, t_end.max() - 1))
     return (before != own) | (after != own)
+
+
+TRAIN_PART, TEST_PART, VAL_PART = 0, 1, 2  # the sequence ids of ``fraction_parts``
+
+
+def fraction_parts(
+    t_start: np.ndarray, t_first: int, t_stop: int, train_fraction: float, val_fraction: float
+) -> np.ndarray:
+    """Part of each window when the first ``train_fraction`` of the time span [t_first, t_stop) is the training
+    portion and the rest the test portion (Hu et al. 2020: 0.7), with the last ``val_fraction`` of the training
+    portion held out for validation (their code validates on the test set; a selection on it would flatter).
+
+    A window belongs to the part its start falls in, as in ``alternating_sequences``; times before ``t_first``
+    count as training and from ``t_stop`` on as test, so that the span's ends are no boundaries. Returns the
+    sequence ids ``TRAIN_PART``, ``VAL_PART`` (both even: the training portion) or ``TEST_PART``.
+    """
+    if not 0.0 < train_fraction < 1.0:
+        raise ValueError(f"train fraction must be in (0, 1), got {train_fraction}")
+    if not 0.0 <= val_fraction < 1.0:
+        raise ValueError(f"validation fraction must be in [0, 1), got {val_fraction}")
+    if t_stop <= t_first:
+        raise ValueError(f"the time span [{t_first}, {t_stop}) µs is empty")
+    test_from = t_first + train_fraction * (t_stop - t_first)
+    val_from = test_from - val_fraction * (test_from - t_first)
+    t = np.asarray(t_start, np.int64)
+    return np.where(t >= test_from, TEST_PART, np.where(t >= val_from, VAL_PART, TRAIN_PART)).astype(np.int64)
 
 
 def choose_validation(train_sequences: np.ndarray, fraction: float, rng: np.random.Generator) -> np.ndarray:
