@@ -48,6 +48,8 @@ APPEND = {
     "evsteer-train init=imagenet init.weights_path=/path/resnet50-0676ba61.pth": CFG,
     "evsteer-train preset=smoke": CFG,
     "evsteer-train callbacks.slim_checkpoints.keep_last=true": CFG,
+    "evsteer-train dataset=ddd20 dataset.root=/path/to/ddd20 preparation=ddd20 subset=all model=resnet18": CFG,
+    "evsteer-train preset=smoke preparation=ddd20": CFG,
     # never against the checkout: the clean commands remove files
     **{f"evsteer-clean{flag}": " paths.root_dir={tmp}" for flag in (" --dry-run", "", " --data")},
     "mlflow ui --backend-store-uri sqlite:///$PWD/mlflow.db": HELP,
