@@ -120,9 +120,9 @@ def read_manifest(path: str | os.PathLike, folder: str | os.PathLike | None = No
     listed twice is refused."""
     path = Path(path)
     if not path.is_file():
-        folder = "" if path.parent.is_dir() else f" (no folder {path.parent})"
+        absent = "" if path.parent.is_dir() else f" (no folder {path.parent})"
         raise ManifestError(
-            f"{path}: no manifest file{folder}; point dataset.root (or dataset.manifest) at the recordings' folder, "
+            f"{path}: no manifest file{absent}; point dataset.root (or dataset.manifest) at the recordings' folder, "
             "and write manifest.csv there (columns: file, subset; see README)"
         )
     base = path.parent if folder is None else Path(folder)

@@ -42,17 +42,20 @@ def usable_span(t_start: np.ndarray, t_end: np.ndarray, cut_s: tuple[float, floa
 
 def sequences(
     t_start: np.ndarray, t_end: np.ndarray, t_origin: int, span: tuple[int, int], protocol: Protocol
-) -> tuple[np.ndarray, np.ndarray]:
-    """Sequence id of each window of one recording (even: the training portion) and whether it lies within the
-    guard of another sequence, by the protocol's split mode."""
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """By the protocol's split mode, the sequence id of each window of one recording (even: the training portion),
+    whether it lies within the guard of another sequence, and whether it is held out for validation by time (the
+    fraction split; the alternating one chooses whole sequences later, across recordings)."""
     if protocol.split_mode == "fraction":
 
         def part(t: np.ndarray) -> np.ndarray:
             return fraction_parts(t, *span, protocol.train_fraction, protocol.val_fraction)
 
-        return part(t_start), near_other_sequence(t_start, t_end, part, protocol.guard_us)
+        local_seq = part(t_start)
+        return local_seq, near_other_sequence(t_start, t_end, part, protocol.guard_us), local_seq == VAL_PART
     local_seq, _ = alternating_sequences(t_start, t_origin, protocol.train_us, protocol.test_us)
-    return local_seq, near_boundary(t_start, t_end, t_origin, protocol.train_us, protocol.test_us, protocol.guard_us)
+    near = near_boundary(t_start, t_end, t_origin, protocol.train_us, protocol.test_us, protocol.guard_us)
+    return local_seq, near, np.zeros(len(t_start), bool)
 
 
 def assemble(
@@ -80,7 +83,7 @@ def assemble(
             first_window.append(int(np.argmax(has_input)))
             usable = f["label_valid"][:] & has_input
             span = usable_span(t_start, t_end, cuts_s[r], str(f.attrs["recording"]))
-            local_seq, near = sequences(t_start, t_end, int(f.attrs["t_origin_us"]), span, protocol)
+            local_seq, near, val_part = sequences(t_start, t_end, int(f.attrs["t_origin_us"]), span, protocol)
             usable &= (t_start >= span[0]) & (t_end <= span[1]) & ~near
             columns["labels_deg"].append(f["steering_deg"][:])
             columns["speed_kmh"].append(f["speed_kmh"][:])
@@ -89,13 +92,13 @@ def assemble(
         columns["sequence"].append(local_seq + sequence_base)
         columns["window"].append(np.arange(len(t_end), dtype=np.int64))
         columns["is_train"].append(local_seq % 2 == 0)
-        columns["in_val_part"].append((local_seq == VAL_PART) & (protocol.split_mode == "fraction"))
+        columns["val_part"].append(val_part)
         columns["usable"].append(usable)
         sequence_base += 2 * (int(local_seq.max()) // 2 + 1)  # ids stay unique across recordings, even = train
     c = {k: np.concatenate(v) for k, v in columns.items()}
     rng = np.random.default_rng(protocol.seed)
     if protocol.split_mode == "fraction":
-        val_sequences = np.unique(c["sequence"][c["in_val_part"] & c["usable"]])
+        val_sequences = np.unique(c["sequence"][c["val_part"] & c["usable"]])
     else:
         train_sequences = np.unique(c["sequence"][c["is_train"] & c["usable"]])
         val_sequences = choose_validation(train_sequences, protocol.val_fraction, rng)
