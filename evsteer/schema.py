@@ -56,6 +56,18 @@ class EventsSchema(ModalitySchema):
 
 
 @dataclass
+class VoxelSchema(ModalitySchema):
+    bins: int = bounded(ge=1)  # temporal bins per window
+    polarity: str = one_of("signed", "split")
+    percentile: Number = bounded(gt=0, le=100)
+
+
+@dataclass
+class TimeSurfaceSchema(ModalitySchema):
+    tau_ms: Number = bounded(gt=0)  # the decay time
+
+
+@dataclass
 class GrayscaleSchema(ModalitySchema):
     full_scale: Number = MISSING
 
@@ -174,6 +186,8 @@ SCHEMAS = {
     "modality/events": EventsSchema,
     "modality/grayscale": GrayscaleSchema,
     "modality/diff": DiffSchema,
+    "modality/voxel": VoxelSchema,
+    "modality/time_surface": TimeSurfaceSchema,
     "preparation": PreparationSchema,
     "model": ModelSchema,
     "init": InitSchema,

@@ -7,5 +7,7 @@ from evsteer.data.representations.base import Representation
 from evsteer.data.representations.event_counts import EventCounts
 from evsteer.data.representations.grayscale import Grayscale
 from evsteer.data.representations.grayscale_diff import GrayscaleDiff
+from evsteer.data.representations.time_surface import TimeSurface
+from evsteer.data.representations.voxel_grid import VoxelGrid
 
-__all__ = ["EventCounts", "Grayscale", "GrayscaleDiff", "Representation"]
+__all__ = ["EventCounts", "Grayscale", "GrayscaleDiff", "Representation", "TimeSurface", "VoxelGrid"]
