@@ -9,9 +9,10 @@
    >= 25x histogram2d.
 2. Whole preparation of recordings one after another in one fresh process (default: the first 3 of the default
    synthetic dataset; without it a 30 s recording at ~1 M events/s with 20 fps frames written into ``--workdir``):
-   events at 50 ms (paper and cpu preparation) and grayscale frames; recording seconds per wall second (numba's
-   one-time start of ~0.5 s included; the files read once before, so that the disk is not measured) and where
-   the time goes. Target: >= 50x real time per core.
+   events at 50 ms (paper and cpu preparation), grayscale frames, and the voxel grid and the time surface beside
+   them (paper preparation); recording seconds per wall second (numba's one-time start of ~0.5 s included; the
+   files read once before, so that the disk is not measured), where the time goes and the cache's size. Targets:
+   >= 50x real time per core for event counts and frames, >= 20x for the voxel grid and the time surface.
 3. Reading samples back (``SampleSet.inputs`` / ``context``) in random batches of 16, as a data loader does:
    samples per second against the ~25-100 samples/s that CPU models consume.
 """
@@ -45,6 +46,13 @@ from evsteer.paths import CONF_DIR, PROJECT_ROOT
 from evsteer.tables.spec import compose_job
 
 DEFAULT_DATASET = PROJECT_ROOT / "data" / "synthetic" / "default"
+PREPARATIONS = (  # (modality, preparation, target in x real time per core)
+    ("events", "paper", 50),
+    ("events", "cpu", 50),
+    ("grayscale", "cpu", 50),
+    ("voxel", "paper", 20),
+    ("time_surface", "paper", 20),
+)
 SCATTER_LIMIT = 1e9
 
 
@@ -157,8 +165,12 @@ def prepare_each(paths: list[Path], modality: str, preparation: str) -> list[dic
     """Timings of the preparation of each recording in turn in this (fresh) process, as ``evsteer-prepare`` with
     ``n_jobs=1`` does: the first one also loads numba's kernels."""
     representation, _, spec = representation_and_spec(modality, preparation)
+    timings = []
     with tempfile.TemporaryDirectory() as out:
-        return [prepare_recording(p, spec, representation, Path(out) / f"{k}.h5") for k, p in enumerate(paths)]
+        for k, path in enumerate(paths):
+            cache = Path(out) / f"{k}.h5"
+            timings.append({**prepare_recording(path, spec, representation, cache), "bytes": cache.stat().st_size})
+    return timings
 
 
 def read_through(paths: list[Path]) -> None:
@@ -172,14 +184,16 @@ def read_through(paths: list[Path]) -> None:
 def bench_recordings(figures: Figures, paths: list[Path]) -> None:
     read_through(paths)
     spawn = multiprocessing.get_context("spawn")
-    for modality, preparation in (("events", "paper"), ("events", "cpu"), ("grayscale", "cpu")):
+    for modality, preparation, target in PREPARATIONS:
         with ProcessPoolExecutor(1, mp_context=spawn) as fresh:
             timings = fresh.submit(prepare_each, paths, modality, preparation).result()
         _, _, spec = representation_and_spec(modality, preparation)
         size = "x".join(map(str, spec.output_size))
         recording_s, total = sum(t["recording_s"] for t in timings), sum(t["total"] for t in timings)
         stages = {
-            k: sum(t[k] for t in timings) for k in timings[0] if k not in ("total", "recording_s", "events", "frames")
+            k: sum(t[k] for t in timings)
+            for k in timings[0]
+            if k not in ("total", "recording_s", "events", "frames", "bytes")
         }
         split = ", ".join(
             f"{k} {v:.2f} s ({v / total:.0%})" for k, v in {**stages, "other": total - sum(stages.values())}.items()
@@ -189,6 +203,7 @@ def bench_recordings(figures: Figures, paths: list[Path]) -> None:
             f"@ {spec.window_us / 1e3:g} ms, {size}"
         )
         print(f"   {recording_s:.1f} recording s in {total:.2f} s: {split}")
+        print(f"   cache: {sum(t['bytes'] for t in timings) / 1e6 / recording_s * 60:.1f} MB per recording minute")
         first = timings[0]
         print(
             f"   the first recording alone (numba's start included): "
@@ -200,7 +215,7 @@ def bench_recordings(figures: Figures, paths: list[Path]) -> None:
             "x real time",
             "real time",
             1.0,
-            50,
+            target,
         )
     representation, prep, spec = representation_and_spec("events", "cpu")
     with tempfile.TemporaryDirectory() as out:

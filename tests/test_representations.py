@@ -19,7 +19,7 @@ from evsteer.data.cache import prepare_recording
 from evsteer.data.events import binned_event_histograms, event_histograms
 from evsteer.data.representations import TimeSurface, VoxelGrid
 from evsteer.data.representations.time_surface import FULL_SCALE, no_events, time_surfaces
-from evsteer.data.representations.voxel_grid import fit_sample, voxel_grids
+from evsteer.data.representations.voxel_grid import as_float16, fit_sample, voxel_grids
 from evsteer.data.settings import PreparationError, recording_spec
 
 SENSOR = (W, H, 2)  # tonic's sensor_size: x, y, polarity
@@ -155,6 +155,16 @@ def test_cropped_time_surface_equals_a_slow_loop_and_carries_its_state(make_even
     ]
     np.testing.assert_allclose(np.concatenate(pieces), whole, rtol=1e-6)
     np.testing.assert_allclose(whole[4:7], whole[3:6] * np.exp(-10_000 / tau), rtol=1e-12)  # decaying, no events
+
+
+def test_float16_conversion_is_numpys_saturated():
+    """The cache's float16 conversion rounds as NumPy's does, subnormals and ties included, but saturates."""
+    rng = np.random.default_rng(0)
+    edge_cases = [65504, 65519.99, 65520, 1e6, 2**-24, 2**-25, 1.0001 * 2**-25, 3 * 2**-25, 0, 2**-14, 1 + 2**-11]
+    values = np.concatenate([rng.normal(size=4000) * scale for scale in (1e-7, 1e-5, 1, 30, 3e4)] + [edge_cases])
+    values = np.concatenate([values, -values]).astype(np.float32)
+    expected = np.clip(values, -65504, 65504).astype(np.float16)
+    np.testing.assert_array_equal(as_float16(values).view(np.uint16), expected.view(np.uint16))
 
 
 @pytest.fixture(scope="module")
