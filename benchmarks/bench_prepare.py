@@ -169,7 +169,9 @@ def prepare_each(paths: list[Path], modality: str, preparation: str) -> list[dic
     with tempfile.TemporaryDirectory() as out:
         for k, path in enumerate(paths):
             cache = Path(out) / f"{k}.h5"
-            timings.append({**prepare_recording(path, spec, representation, cache), "bytes": cache.stat().st_size})
+            cpu = time.process_time()
+            timing = prepare_recording(path, spec, representation, cache)
+            timings.append({**timing, "cpu_s": time.process_time() - cpu, "bytes": cache.stat().st_size})
     return timings
 
 
@@ -193,7 +195,7 @@ def bench_recordings(figures: Figures, paths: list[Path]) -> None:
         stages = {
             k: sum(t[k] for t in timings)
             for k in timings[0]
-            if k not in ("total", "recording_s", "events", "frames", "bytes")
+            if k not in ("total", "recording_s", "events", "frames", "bytes", "cpu_s")
         }
         split = ", ".join(
             f"{k} {v:.2f} s ({v / total:.0%})" for k, v in {**stages, "other": total - sum(stages.values())}.items()
@@ -204,6 +206,8 @@ def bench_recordings(figures: Figures, paths: list[Path]) -> None:
         )
         print(f"   {recording_s:.1f} recording s in {total:.2f} s: {split}")
         print(f"   cache: {sum(t['bytes'] for t in timings) / 1e6 / recording_s * 60:.1f} MB per recording minute")
+        cpu_s = sum(t["cpu_s"] for t in timings)
+        print(f"   {recording_s / cpu_s:.1f}x real time per CPU second of this process (the same on a busy machine)")
         first = timings[0]
         print(
             f"   the first recording alone (numba's start included): "

@@ -20,17 +20,18 @@ if TYPE_CHECKING:
     from evsteer.data.ddd17 import Recording
     from evsteer.data.settings import RecordingSpec
 
-NEVER = np.iinfo(np.int64).min  # the latest event time of a cell that has seen none
+NEVER = -(2**62)  # the latest event time of a cell that has seen none: any age from it decays to 0
 STORED_DTYPE = np.uint8
 FULL_SCALE = float(np.iinfo(STORED_DTYPE).max)  # stored = round(value * FULL_SCALE)
 
 
 @njit(cache=True, nogil=True)
-def _surface_windows(events, bounds, t_edges, row_of_y, col_of_x, tau_us: float, latest, out, out_width: int) -> int:
+def _surface_windows(events, bounds, t_edges, row_of_y, col_of_x, tau, latest, out, out_width: int) -> int:
     """Set ``latest`` (flat: ON plane, then OFF; the time of each cell's latest event, ``NEVER`` where none) on by
     the events of window k (``bounds[k] <= i < bounds[k + 1]``, time-sorted) and write exp(-(t_{k+1} - latest) /
-    tau) into ``out[k]``, 0 where ``NEVER``. Returns the index of the first event off the sensor or with a polarity
-    other than 0/1, else -1."""
+    tau) into ``out[k]``: the ages are stored first and decayed in a second loop, without a branch, in the dtype of
+    ``out`` and ``tau`` (float32: twice the speed of float64's exp); ``NEVER`` decays to exactly 0. Returns the
+    index of the first event off the sensor or with a polarity other than 0/1, else -1."""
     height, width = len(row_of_y), len(col_of_x)
     plane = len(latest) // 2
     for k in range(len(t_edges) - 1):
@@ -45,8 +46,9 @@ def _surface_windows(events, bounds, t_edges, row_of_y, col_of_x, tau_us: float,
         t_end = t_edges[k + 1]
         surface = out[k]
         for c in range(len(latest)):
-            t = latest[c]
-            surface[c] = 0.0 if t == NEVER else np.exp((t - t_end) / tau_us)
+            surface[c] = latest[c] - t_end  # the age, negated, converted to the dtype of out
+        for c in range(len(latest)):
+            surface[c] = np.exp(surface[c] / tau)
     return -1
 
 
@@ -72,7 +74,8 @@ def time_surfaces(
     out = np.empty((n, 2, *size), dtype)
     edges = np.asarray(t_edges, np.int64)
     flat = latest.reshape(-1)
-    bad = _surface_windows(events, bounds, edges, row_of_y, col_of_x, float(tau_us), flat, out.reshape(n, -1), size[1])
+    tau = np.dtype(dtype).type(tau_us)
+    bad = _surface_windows(events, bounds, edges, row_of_y, col_of_x, tau, flat, out.reshape(n, -1), size[1])
     refuse_bad_event(events, bad)
     return out
 
