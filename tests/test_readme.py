@@ -47,6 +47,8 @@ APPEND = {
     "evsteer-train model=resnet18 modality=diff subset=night": CFG,
     "evsteer-train init=imagenet init.weights_path=/path/resnet50-0676ba61.pth": CFG,
     "evsteer-train preset=smoke": CFG,
+    "evsteer-train modality=voxel modality.bins=5 modality.polarity=split": CFG,
+    "evsteer-train modality=time_surface modality.tau_ms=50": CFG,
     "evsteer-train callbacks.slim_checkpoints.keep_last=true": CFG,
     # never against the checkout: the clean commands remove files
     **{f"evsteer-clean{flag}": " paths.root_dir={tmp}" for flag in (" --dry-run", "", " --data")},

@@ -8,6 +8,7 @@ import h5py
 import numpy as np
 import pytest
 import tonic
+import torch
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
 from prepare_helpers import compose_cfg, prepare_config, write_dataset
@@ -21,6 +22,9 @@ from evsteer.data.representations import TimeSurface, VoxelGrid
 from evsteer.data.representations.time_surface import FULL_SCALE, no_events, time_surfaces
 from evsteer.data.representations.voxel_grid import as_float16, fit_sample, voxel_grids
 from evsteer.data.settings import PreparationError, recording_spec
+from evsteer.models.pilotnet import PilotNet
+from evsteer.tables.spec import compose_job
+from evsteer.training.train import train
 
 SENSOR = (W, H, 2)  # tonic's sensor_size: x, y, polarity
 TONIC_DTYPE = np.dtype([("t", np.int64), ("x", np.int64), ("y", np.int64), ("p", np.int64)])
@@ -266,3 +270,34 @@ def test_cache_keys_follow_the_settings_that_decide_them():
     assert TimeSurface(name="ts", window_ms=50).cache_kind != TimeSurface(name="ts", window_ms=50, tau_ms=10).cache_kind
     assert TimeSurface(name="ts", window_ms=50).scale(np.full((1, 1, 2, 1, 1), 255, np.uint8)).max() == 1.0
     assert FULL_SCALE == 255.0
+
+
+@pytest.mark.parametrize("modality", ["voxel", "time_surface"])
+def test_a_network_takes_the_prepared_inputs(drives, modality):
+    """The fast twin of the training smoke test: the input shape the preparation reports builds a network that
+    takes its inputs."""
+    manifest, root = drives
+    data = prepare_config(compose_cfg(manifest, root / "cache", f"modality={modality}"))
+    net = PilotNet(data.input_shape).eval()
+    with torch.no_grad():
+        angles = net(torch.from_numpy(data.split("train").inputs(np.arange(4))))
+    assert angles.shape == (4,) and torch.isfinite(angles).all()
+
+
+@pytest.mark.slow
+def test_smoke_training_runs_on_the_new_representations(tmp_path):
+    """``evsteer-train preset=smoke modality=voxel`` (and ``time_surface``) finishes with test metrics (several
+    minutes on a loaded 2-core machine: the synthetic smoke dataset is generated first)."""
+    for modality in ("voxel", "time_surface"):
+        cfg = compose_job(
+            [
+                "preset=smoke",
+                f"modality={modality}",
+                "model=pilotnet",
+                f"paths.root_dir={tmp_path}",
+                f"paths.data_dir={tmp_path}/data",
+                f"paths.output_dir={tmp_path}/{modality}",
+            ]
+        )
+        metrics = train(cfg)
+        assert np.isfinite(metrics["test/rmse_deg"]) and metrics["test/rmse_deg"] > 0
