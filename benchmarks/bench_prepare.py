@@ -11,7 +11,8 @@
    synthetic dataset; without it a 30 s recording at ~1 M events/s with 20 fps frames written into ``--workdir``):
    events at 50 ms (paper and cpu preparation) and grayscale frames; recording seconds per wall second (numba's
    one-time start of ~0.5 s included; the files read once before, so that the disk is not measured) and where
-   the time goes. Target: >= 50x real time per core.
+   the time goes. Target: >= 50x real time per core; events over fixed-count windows (``events_fixed_count``,
+   which reads the events twice: once for the window edges) >= 20x, beside the T-ms event counts of the same run.
 3. Reading samples back (``SampleSet.inputs`` / ``context``) in random batches of 16, as a data loader does:
    samples per second against the ~25-100 samples/s that CPU models consume.
 """
@@ -150,7 +151,7 @@ def representation_and_spec(modality: str, preparation: str):
             cfg = compose("prepare", overrides=[f"modality={modality}", f"preparation={preparation}"])
     representation = instantiate(cfg.modality)
     prep = OmegaConf.to_container(cfg.preparation, resolve=True)
-    return representation, prep, recording_spec(prep, representation.cache_kind, representation.window_us)
+    return representation, prep, recording_spec(prep, representation)
 
 
 def prepare_each(paths: list[Path], modality: str, preparation: str) -> list[dict[str, float]]:
@@ -172,7 +173,13 @@ def read_through(paths: list[Path]) -> None:
 def bench_recordings(figures: Figures, paths: list[Path]) -> None:
     read_through(paths)
     spawn = multiprocessing.get_context("spawn")
-    for modality, preparation in (("events", "paper"), ("events", "cpu"), ("grayscale", "cpu")):
+    cases = (
+        ("events", "paper", 50),
+        ("events", "cpu", 50),
+        ("events_fixed_count", "cpu", 20),
+        ("grayscale", "cpu", 50),
+    )
+    for modality, preparation, target in cases:
         with ProcessPoolExecutor(1, mp_context=spawn) as fresh:
             timings = fresh.submit(prepare_each, paths, modality, preparation).result()
         _, _, spec = representation_and_spec(modality, preparation)
@@ -185,8 +192,7 @@ def bench_recordings(figures: Figures, paths: list[Path]) -> None:
             f"{k} {v:.2f} s ({v / total:.0%})" for k, v in {**stages, "other": total - sum(stages.values())}.items()
         )
         print(
-            f"== preparation of {len(paths)} recordings in one fresh process, {modality} "
-            f"@ {spec.window_us / 1e3:g} ms, {size}"
+            f"== preparation of {len(paths)} recordings in one fresh process, {modality} @ {spec.window_name}, {size}"
         )
         print(f"   {recording_s:.1f} recording s in {total:.2f} s: {split}")
         first = timings[0]
@@ -195,12 +201,12 @@ def bench_recordings(figures: Figures, paths: list[Path]) -> None:
             f"{first['recording_s'] / first['total']:.1f}x real time"
         )
         figures.add(
-            f"preparation, {modality} {size} @ {spec.window_us / 1e3:g} ms",
+            f"preparation, {modality} {size} @ {spec.window_name}",
             recording_s / total,
             "x real time",
             "real time",
             1.0,
-            50,
+            target,
         )
     representation, prep, spec = representation_and_spec("events", "cpu")
     with tempfile.TemporaryDirectory() as out:

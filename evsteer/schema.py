@@ -56,6 +56,11 @@ class EventsSchema(ModalitySchema):
 
 
 @dataclass
+class EventsFixedCountSchema(EventsSchema):
+    window_events: int = bounded(ge=1)  # polarity events per window (window_ms only names the runs)
+
+
+@dataclass
 class GrayscaleSchema(ModalitySchema):
     full_scale: Number = MISSING
 
@@ -172,6 +177,7 @@ class TrainerSchema:
 
 SCHEMAS = {
     "modality/events": EventsSchema,
+    "modality/events_fixed_count": EventsFixedCountSchema,
     "modality/grayscale": GrayscaleSchema,
     "modality/diff": DiffSchema,
     "preparation": PreparationSchema,

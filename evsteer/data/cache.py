@@ -20,7 +20,7 @@ import logging
 import os
 import time
 from collections import defaultdict
-from collections.abc import Sequence
+from collections.abc import Iterable, MutableMapping, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -40,24 +40,69 @@ DAMAGE = (OSError, KeyError, ValueError, RuntimeError)  # what h5py raises on a 
 log = logging.getLogger(__name__)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class WindowGrid:
-    """Consecutive windows of ``window_us`` from ``t_origin`` (host µs), window k = [edge(k), edge(k + 1))."""
+    """Consecutive windows on the host clock (µs), window k = [edge(k), edge(k + 1)), of one length (``regular``)
+    or of one number of events (``window_grid``); ``edges`` int64 (n + 1,), non-decreasing."""
 
-    t_origin: int
-    window_us: int
-    n: int
+    edges: np.ndarray
 
-    def edge(self, k: int | np.ndarray) -> int | np.ndarray:
-        return self.t_origin + k * self.window_us
+    @classmethod
+    def regular(cls, t_origin: int, window_us: int, n: int) -> WindowGrid:
+        """``n`` windows of ``window_us`` from ``t_origin``."""
+        return cls(int(t_origin) + int(window_us) * np.arange(n + 1, dtype=np.int64))
+
+    @property
+    def n(self) -> int:
+        return len(self.edges) - 1
+
+    def edge(self, k: int | np.ndarray) -> np.int64 | np.ndarray:
+        return self.edges[k]
 
     @property
     def t_start(self) -> np.ndarray:
-        return self.edge(np.arange(self.n, dtype=np.int64))
+        return self.edges[:-1]
 
     @property
     def t_end(self) -> np.ndarray:
-        return self.t_start + self.window_us
+        return self.edges[1:]
+
+
+def every_nth(batches: Iterable[np.ndarray], n: int) -> tuple[np.ndarray, int]:
+    """int64: elements 0, n, 2n, ... of the concatenated ``batches`` (one read at a time), and their total count."""
+    picked, seen = [], 0
+    for batch in batches:
+        picked.append(np.array(batch[-seen % n :: n], np.int64))  # a copy: the batch is let go
+        seen += len(batch)
+    return (np.concatenate(picked) if picked else np.zeros(0, np.int64)), seen
+
+
+def window_grid(rec: Recording, spec: RecordingSpec, timing: MutableMapping[str, float]) -> WindowGrid:
+    """The windows of a recording's host span under ``spec``: of ``window_us`` from its first packet, or of N =
+    ``window_events`` polarity events from its first event: window k holds events [k N, (k + 1) N) and ends at
+    the stamp of event (k + 1) N, the first one after it (events that share the stamp of an edge fall in the later
+    window). Their stamps are read ``read_span_us`` at a time, a second decoding pass over the events."""
+    t_origin, t_last = rec.host_span_us
+    if spec.window_events is None:
+        grid = WindowGrid.regular(t_origin, spec.window_us, (t_last - t_origin) // spec.window_us)
+        if grid.n < 1:
+            raise RecordingError(
+                f"{rec.path}: the recording spans {(t_last - t_origin) / 1e3:.1f} ms, shorter than one "
+                f"{spec.window_name} window"
+            )
+        return grid
+    start = time.perf_counter()
+    spans = range(t_origin, t_last, spec.read_span_us)
+    edges, total = every_nth(
+        (rec.events(a, min(a + spec.read_span_us, t_last))["t"] for a in spans), spec.window_events
+    )
+    timing["window_edges"] += time.perf_counter() - start
+    if len(edges) < 2:
+        raise RecordingError(
+            f"{rec.path}: {total} polarity events in the recording, too few for one window of {spec.window_name} "
+            f"(it takes {spec.window_events + 1}: the window's and the one that ends it)"
+        )
+    return WindowGrid(edges)
 
 
 def _signal(rec: Recording, name: str, role: str) -> tuple[np.ndarray, np.ndarray]:
@@ -96,13 +141,8 @@ def prepare_recording(
     with Recording(path, rotate180=rotate180) as rec:
         steering = _signal(rec, spec.steering_signal, "steering")
         speed = _signal(rec, spec.speed_signal, "speed")
-        t_origin, t_last = rec.host_span_us
-        grid = WindowGrid(t_origin, spec.window_us, (t_last - t_origin) // spec.window_us)
-        if grid.n < 1:
-            raise RecordingError(
-                f"{path}: the recording spans {(t_last - t_origin) / 1e3:.1f} ms, shorter than one "
-                f"{spec.window_us / 1e3:g} ms window"
-            )
+        t_origin = rec.host_span_us[0]  # the origin of the train/test sequences, whatever the windows
+        grid = window_grid(rec, spec, timing)
         t_end = grid.t_end
         angle, kmh, inside = window_labels(t_end, steering, speed, spec.label_offset_us)
         nonfinite = inside & ~(np.isfinite(angle) & np.isfinite(kmh))
@@ -137,7 +177,7 @@ def prepare_recording(
                 )
             f.attrs[INTEGRITY_ATTR] = index_digest(f)
     timing["total"] = time.perf_counter() - start_time
-    timing["recording_s"] = grid.n * spec.window_us / 1e6
+    timing["recording_s"] = (grid.t_end[-1] - grid.t_start[0]) / 1e6
     return dict(timing)
 
 
@@ -255,7 +295,7 @@ def ensure_caches(
     caches = [Path(cache_dir) / f"{p.stem}-{spec.key(p, r)}.h5" for p, r in zip(files, rotations)]
     remove_stale_temporaries(cache_dir)
     todo = [(p, spec, representation, c, r) for p, c, r in zip(files, caches, rotations) if not _usable(c)]
-    desc = f"prepare {spec.source} @ {spec.window_us / 1e3:g} ms"
+    desc = f"prepare {spec.source} @ {spec.window_name}"
     return caches, _summed(
         make_once(todo, lambda job: job[3], _unusable, lambda mine: _prepare_all(mine, n_jobs, desc))
     )

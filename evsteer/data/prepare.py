@@ -38,7 +38,7 @@ def prepare(dataset: DictConfig, subset: str, modality: DictConfig, preparation:
     constant labels are refused here (``PreparedData.check_labels``), before anything trains on them."""
     representation: Representation = component(modality)
     prep: Mapping = OmegaConf.to_container(preparation, resolve=True)
-    spec = recording_spec(prep, representation.cache_kind, representation.window_us)
+    spec = recording_spec(prep, representation)
     rules = protocol(prep)
     source = component(dataset)
     subsets = None if subset == ALL else [subset]

@@ -6,6 +6,7 @@ from __future__ import annotations
 from collections.abc import Iterator, Mapping
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import h5py
 import hdf5plugin
@@ -17,6 +18,10 @@ from evsteer.data.frames import crop
 from evsteer.data.split import SampleFilter
 from evsteer.errors import UserError
 from evsteer.schema import PreparationSchema, check_ranges
+
+if TYPE_CHECKING:
+    from evsteer.data.cache import WindowGrid
+    from evsteer.data.representations import Representation
 
 CACHE_VERSION = 2  # 2: caches are sealed (cache.INTEGRITY_ATTR); unsealed ones of version 1 keep their own keys
 
@@ -51,7 +56,7 @@ class RecordingSpec:
     """Everything that decides the content of one recording's cache file (hashed into its key)."""
 
     source: str  # the representation's cache kind: "events" or "frames"
-    window_us: int
+    window_us: int  # 0 for windows of ``window_events`` events
     crop: tuple[int, int, int, int] | None
     output_size: tuple[int, int]
     label_offset_us: int
@@ -61,14 +66,19 @@ class RecordingSpec:
     chunk_windows: int
     compression: str | None
     compression_level: int | None
+    window_events: int | None = None  # windows of this many events instead of window_us (None: of window_us)
 
     def key(self, recording: Path, rotate180: bool = False) -> str:
         """Changes with any setting, the code's cache version, the recording's name, size and mtime, and whether it
-        is read rotated (left out of the hash when not, so that the keys of unrotated caches stay as they were)."""
+        is read rotated; ``rotate180`` and ``window_events`` are left out of the hash when not set, so that the keys
+        of the caches made before them stay as they were."""
         stat = recording.stat()
+        spec = asdict(self)
+        if self.window_events is None:
+            del spec["window_events"]
         material = {
             "version": CACHE_VERSION,
-            "spec": asdict(self),
+            "spec": spec,
             "recording": recording.name,
             "size": stat.st_size,
             "mtime_ns": stat.st_mtime_ns,
@@ -77,12 +87,20 @@ class RecordingSpec:
             material["rotate180"] = True
         return stable_hash(material)
 
-    def spans(self, n_windows: int) -> Iterator[tuple[int, int]]:
-        """Window ranges read at once: about ``read_span_us`` long, whole chunks, so that writes fill chunks."""
-        per_span = max(1, self.read_span_us // self.window_us)
+    @property
+    def window_name(self) -> str:
+        """The windows in words: ``50 ms`` or ``20000 events``."""
+        return f"{self.window_us / 1e3:g} ms" if self.window_events is None else f"{self.window_events} events"
+
+    def spans(self, grid: WindowGrid) -> Iterator[tuple[int, int]]:
+        """Window ranges of ``grid`` read at once, whole chunks so that writes fill chunks: as many windows as last
+        ``read_span_us`` on average over the grid, so that a span of N-event windows holds a bounded number of
+        events however the activity varies (for windows of one length: spans ``read_span_us`` long)."""
+        duration = int(grid.t_end[-1] - grid.t_start[0])
+        per_span = max(1, self.read_span_us * grid.n // duration) if duration > 0 else grid.n
         per_span = -(-per_span // self.chunk_windows) * self.chunk_windows
-        for start in range(0, n_windows, per_span):
-            yield start, min(start + per_span, n_windows)
+        for start in range(0, grid.n, per_span):
+            yield start, min(start + per_span, grid.n)
 
     def create_dataset(self, f: h5py.File, name: str, shape: tuple, dtype: object, **kw: object) -> h5py.Dataset:
         """A dataset chunked by ``chunk_windows`` rows and compressed as configured, byte-shuffled."""
@@ -119,9 +137,17 @@ def _filter(node: Mapping) -> SampleFilter:
     )
 
 
-def recording_spec(prep: Mapping, cache_kind: str, window_us: int) -> RecordingSpec:
-    """The cache settings of the ``preparation`` node for a representation's cache kind and window length."""
+def recording_spec(prep: Mapping, representation: Representation) -> RecordingSpec:
+    """The cache settings of the ``preparation`` node for a representation: its cache kind and its windows (of
+    ``window_ms``, or of ``window_events`` events)."""
     prep = checked(prep)
+    window_events = representation.window_events
+    window_us = representation.window_us if window_events is None else 0
+    if window_events is not None and prep["label_offset_windows"] is not None:
+        raise PreparationError(
+            f"preparation.label_offset_windows has no fixed length in windows of {window_events} events "
+            f"(modality.window_events): set preparation.label_offset_windows=null and preparation.label_offset_us"
+        )
     if (prep["label_offset_us"] is None) == (prep["label_offset_windows"] is None):
         raise PreparationError("set exactly one of preparation.label_offset_us and preparation.label_offset_windows")
     offset = prep["label_offset_us"]
@@ -138,7 +164,7 @@ def recording_spec(prep: Mapping, cache_kind: str, window_us: int) -> RecordingS
             f"preparation.output_size {list(size)} must be 2 positive sizes within the {in_h} x {in_w} crop"
         )
     return RecordingSpec(
-        source=cache_kind,
+        source=representation.cache_kind,
         window_us=window_us,
         crop=box,
         output_size=size,
@@ -149,6 +175,7 @@ def recording_spec(prep: Mapping, cache_kind: str, window_us: int) -> RecordingS
         chunk_windows=int(prep["chunk_windows"]),
         compression=str(prep["compression"]),
         compression_level=prep.get("compression_level"),
+        window_events=window_events,
     )
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections.abc import MutableMapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, ClassVar
 
@@ -27,10 +27,15 @@ class Representation(ABC):
     which windows have an input at all), its channel count and its scaling to [0, 1]. Representations with the
     same ``cache_kind`` share one cache file per recording (grayscale and its difference read the same frames).
     Preparation knows nothing else about them, so a new representation is one module and one config file.
+
+    The windows are consecutive runs of ``window_ms`` or, where ``window_events`` is set, of that many polarity
+    events (``cache.WindowGrid``): a representation reads its windows from the grid it is given, so any of them
+    works on either.
     """
 
     name: str
     window_ms: float
+    window_events: int | None = field(default=None, kw_only=True)  # None: windows of window_ms
 
     channels: ClassVar[int]
     cache_kind: ClassVar[str]  # what the cache file holds; enters its key
@@ -40,6 +45,9 @@ class Representation(ABC):
         window_us = int(round(positive(self.window_ms, "modality.window_ms (the integration time)") * 1000))
         if window_us <= 0:
             raise PreparationError(f"modality.window_ms={self.window_ms} is below one microsecond")
+        n = self.window_events
+        if n is not None and (isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 1):
+            raise PreparationError(f"modality.window_events must be a whole number of events >= 1, got {n!r}")
 
     @property
     def window_us(self) -> int:

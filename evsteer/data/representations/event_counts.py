@@ -134,7 +134,7 @@ class EventCounts(Representation):
         n = grid.n
         counts_ds = spec.create_dataset(f, "counts", (n, 2, *spec.output_size), np.uint16)
         hist_ds = spec.create_dataset(f, "count_hist", (n, 2, HIST_BINS), np.uint32)
-        for start, stop in spec.spans(n):
+        for start, stop in spec.spans(grid):
             t0 = time.perf_counter()
             events = rec.events(int(grid.edge(start)), int(grid.edge(stop)))
             timing["decode"] += time.perf_counter() - t0

@@ -46,7 +46,7 @@ class Grayscale(Representation):
         frames_ds = spec.create_dataset(f, "frames", (0, out_h, out_w), np.uint16, maxshape=(None, out_h, out_w))
         t_end = grid.t_end
         times = []
-        for start, stop in spec.spans(grid.n):
+        for start, stop in spec.spans(grid):
             t0 = time.perf_counter()
             frame_t, images = rec.frames(None if start == 0 else int(t_end[start - 1]), int(t_end[stop - 1]))
             t1 = time.perf_counter()

@@ -1,0 +1,12 @@
+# Two event-count histograms (ON, OFF) per window of window_events polarity events rather than of window_ms: the
+# windows last as long as the scene takes to make N events, so the number of samples follows its activity.
+defaults:
+  - /schema/modality/events_fixed_count@_here_  # types and ranges: evsteer/schema.py
+  - _self_
+
+_target_: evsteer.data.representations.EventCounts
+name: events_fixed_count
+window_events: 100000     # about the mean 50 ms window on the default day_sun recordings (README)
+window_ms: 50             # not the windows' length: the mean one that N gives on day_sun, for run names and tags
+percentile: ${preparation.event_percentile}
+scaling: ${preparation.event_scaling}
