@@ -5,8 +5,6 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import subprocess
-import sys
 from pathlib import Path
 
 import h5py
@@ -14,6 +12,7 @@ import numpy as np
 import pytest
 from hydra.errors import ConfigCompositionException
 from hydra.utils import instantiate
+from mlflow.tracking import MlflowClient
 from omegaconf import OmegaConf
 from prepare_helpers import compose_cfg, prepare_config, steering_at, write_dataset
 
@@ -24,6 +23,7 @@ from evsteer.data.settings import PreparationError, RecordingSpec, recording_spe
 from evsteer.errors import one_line
 from evsteer.schema import RangeError, check_ranges
 from evsteer.tables.spec import compose_job as compose_train
+from evsteer.training.train import train
 
 N = 250  # 50 ms on average at the 5 kHz of the drives below
 SIZE = [65, 173]  # divides the sensor: the counts are summed into cells, none lost
@@ -256,18 +256,21 @@ def test_more_events_per_window_than_the_recording_holds_is_named(first, tmp_pat
 
 
 def test_a_smoke_run_on_n_event_windows_finishes(tmp_path):
-    out = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "evsteer.training.train",
-            "preset=smoke",
-            "modality=events_fixed_count",
-            f"paths.root_dir={tmp_path}",
-            "model=pilotnet",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=600,
+    """``evsteer-train preset=smoke modality=events_fixed_count``, in this process (the CLI's own path is tested in
+    test_train_pipeline.py), with the fastest model."""
+    metrics = train(
+        compose_train(
+            [
+                "preset=smoke",
+                "modality=events_fixed_count",
+                "model=pilotnet",
+                f"paths.root_dir={tmp_path}",
+                f"paths.output_dir={tmp_path}/run",
+            ]
+        )
     )
-    assert out.returncode == 0, out.stderr[-3000:]
+    assert np.isfinite(metrics["test/rmse_deg"]) and metrics["test/rmse_deg"] > 0
+    client = MlflowClient(tracking_uri=f"sqlite:///{tmp_path}/mlflow.db")
+    (run,) = client.search_runs([client.get_experiment_by_name("synthetic").experiment_id])
+    assert run.info.status == "FINISHED" and run.data.tags["modality"] == "events_fixed_count"
+    assert int(run.data.params["prepared.n_test"]) > 0
