@@ -30,11 +30,18 @@ class RangeError(UserError, ValueError):
 
 
 def bounded(
-    *, gt: Bound = None, ge: Bound = None, le: Bound = None, lt: Bound = None, length: int | None = None
+    *,
+    gt: Bound = None,
+    ge: Bound = None,
+    le: Bound = None,
+    lt: Bound = None,
+    length: int | None = None,
+    default: Any = MISSING,
 ) -> Any:
-    """A schema field (value from the YAML) whose value, or each item of its list, must lie within the bounds."""
+    """A schema field (value from the YAML, or ``default``) whose value, or each item of its list, must lie within
+    the bounds."""
     limits = {"gt": gt, "ge": ge, "le": le, "lt": lt, "length": length}
-    return field(default=MISSING, metadata={k: v for k, v in limits.items() if v is not None})
+    return field(default=default, metadata={k: v for k, v in limits.items() if v is not None})
 
 
 def one_of(*choices: str | None) -> Any:
@@ -47,17 +54,14 @@ class ModalitySchema:
     _target_: str = MISSING
     name: str = MISSING
     window_ms: Number = bounded(gt=0)  # the integration time T
+    # windows of this many polarity events instead of window_ms (None); hashed away at None (training.tracking)
+    window_events: Optional[int] = bounded(ge=1, default=None)  # noqa: UP045
 
 
 @dataclass
 class EventsSchema(ModalitySchema):
     percentile: Number = bounded(gt=0, le=100)  # set from preparation.event_percentile, or on its own
     scaling: str = MISSING
-
-
-@dataclass
-class EventsFixedCountSchema(EventsSchema):
-    window_events: int = bounded(ge=1)  # polarity events per window (window_ms only names the runs)
 
 
 @dataclass
@@ -177,7 +181,6 @@ class TrainerSchema:
 
 SCHEMAS = {
     "modality/events": EventsSchema,
-    "modality/events_fixed_count": EventsFixedCountSchema,
     "modality/grayscale": GrayscaleSchema,
     "modality/diff": DiffSchema,
     "preparation": PreparationSchema,

@@ -147,7 +147,8 @@ def test_new_trainer_keys_at_their_defaults_keep_the_config_hash(tmp_path):
     cfg = compose_job(["preset=smoke", f"paths.output_dir={tmp_path}"])
     before = OmegaConf.create(OmegaConf.to_container(cfg))  # the config as it was before these keys
     for dotted in (*HASHED_AWAY_FROM, "trainer.strategy"):
-        del before.trainer[dotted.split(".")[1]]
+        group, key = dotted.split(".")
+        del before[group][key]
     assert config_hash(cfg) == config_hash(before)
     cfg.trainer.num_nodes = 2
     assert config_hash(cfg) != config_hash(before)

@@ -144,6 +144,20 @@ def test_cached_and_served_inputs_have_their_shape_and_dtype(prepared, first):
     assert data.info["spec"]["window_events"] == N and data.info["spec"]["window_us"] == 0
 
 
+def test_any_representation_takes_the_same_n_event_windows(first, tmp_path):
+    """Grayscale on N-event windows: the grid of the event counts, each window's latest frame at its end."""
+    cfg = compose_train(["modality=grayscale", f"modality.window_events={N}", f"preparation.output_size={SIZE}"])
+    representation = instantiate(cfg.modality)
+    spec = recording_spec(OmegaConf.to_container(cfg.preparation, resolve=True), representation)
+    prepare_recording(first.recording, spec, representation, tmp_path / "frames.h5")
+    with h5py.File(tmp_path / "frames.h5", "r") as f:
+        t_end, frame_t, latest = f["t_end_us"][()], f["frame_t_us"][()], f["frame_index"][:, 0]
+    assert t_end.tolist() == read_cache(first.cache)["t_end_us"].tolist()
+    have = latest >= 0
+    assert have.mean() > 0.9 and (frame_t[latest[have]] <= t_end[have]).all()
+    assert (np.r_[frame_t, np.inf][latest[have] + 1] > t_end[have]).all()  # the latest one
+
+
 @pytest.mark.parametrize("read_span_s, reads", [(0.05, range(100, 10**4)), (100.0, range(2, 3))])
 def test_the_read_span_does_not_change_the_cache(first, tmp_path, monkeypatch, read_span_s, reads):
     calls = []

@@ -1,7 +1,7 @@
 # Two event-count histograms (ON, OFF) per window of window_events polarity events rather than of window_ms: the
 # windows last as long as the scene takes to make N events, so the number of samples follows its activity.
 defaults:
-  - /schema/modality/events_fixed_count@_here_  # types and ranges: evsteer/schema.py
+  - /schema/modality/events@_here_  # types and ranges: evsteer/schema.py
   - _self_
 
 _target_: evsteer.data.representations.EventCounts

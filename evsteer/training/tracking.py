@@ -64,7 +64,7 @@ BOOKKEEPING_KEYS = (
 )
 
 # Keys added after runs were made, hashed only away from the value those runs had, so that their hashes stay.
-HASHED_AWAY_FROM = {"trainer.num_nodes": 1, "trainer.sync_batchnorm": False}
+HASHED_AWAY_FROM = {"trainer.num_nodes": 1, "trainer.sync_batchnorm": False, "modality.window_events": None}
 
 
 def ensure_experiment(tracking_uri: str, name: str, artifact_location: str | None) -> str:
