@@ -141,7 +141,7 @@ def test_cached_and_served_inputs_have_their_shape_and_dtype(prepared, first):
     assert data.input_shape == (2, *SIZE)
     x = data.split("train").inputs(np.arange(4))
     assert x.shape == (4, 2, *SIZE) and x.dtype == np.float32 and 0 <= x.min() and x.max() <= 1 and x.max() > 0
-    assert data.info["spec"]["window_events"] == N and data.info["spec"]["window_us"] == 0
+    assert data.info["spec"]["window_events"] == data.info["window_events"] == N and data.info["window_us"] == 0
 
 
 def test_any_representation_takes_the_same_n_event_windows(first, tmp_path):

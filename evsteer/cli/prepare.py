@@ -25,6 +25,7 @@ def main(cfg: DictConfig) -> None:
     keys = (
         "modality",
         "window_us",
+        "window_events",
         "n_samples",
         "n_sequences",
         "label_stats",

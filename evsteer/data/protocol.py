@@ -91,6 +91,7 @@ def assemble(
     info = {
         "modality": representation.name,
         "window_us": spec.window_us,
+        "window_events": spec.window_events,
         "representation": {"class": type(representation).__name__, **asdict(representation)},
         "spec": asdict(spec),
         "protocol": asdict(protocol),
