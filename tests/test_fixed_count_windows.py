@@ -287,4 +287,6 @@ def test_a_smoke_run_on_n_event_windows_finishes(tmp_path):
     client = MlflowClient(tracking_uri=f"sqlite:///{tmp_path}/mlflow.db")
     (run,) = client.search_runs([client.get_experiment_by_name("synthetic").experiment_id])
     assert run.info.status == "FINISHED" and run.data.tags["modality"] == "events_fixed_count"
+    assert run.data.tags["window_events"] == "23000"
+    assert run.info.run_name == "pilotnet-random-events_fixed_count23000ev-day_sun-smoke-seed0"
     assert int(run.data.params["prepared.n_test"]) > 0

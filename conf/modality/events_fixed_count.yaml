@@ -7,6 +7,6 @@ defaults:
 _target_: evsteer.data.representations.EventCounts
 name: events_fixed_count
 window_events: 23000      # 50 ms windows on average on the default day_sun recordings (0.46 M events/s; README)
-window_ms: 50             # not the windows' length: the mean one that N gives on day_sun, for run names and tags
+window_ms: 50             # not the windows' length: their mean on day_sun, for the window_ms tag (run names say N)
 percentile: ${preparation.event_percentile}
 scaling: ${preparation.event_scaling}

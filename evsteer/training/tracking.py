@@ -177,6 +177,8 @@ def run_tags(cfg: DictConfig) -> dict[str, str]:
     }
     if tags["dataset_kind"] == "synthetic":
         tags["dataset_size"] = cfg.dataset.size
+    if cfg.modality.get("window_events") is not None:
+        tags["window_events"] = str(cfg.modality.window_events)
     table = OmegaConf.select(cfg, "table")
     if table is not None:
         for key in ("name", "row", "column", "sweep_id"):
@@ -298,15 +300,14 @@ def unavailable_record(client: MlflowClient, experiment_id: str, config_hash: st
 
 
 def run_name(tags: Mapping[str, str]) -> str:
-    """Readable run name from the composed choices, e.g. ``resnet50-random-events50ms-day_sun-cpu-seed0``; a run
-    whose ImageNet weights were unavailable and that fell back to random init says so (``imagenet-fallback-random``)."""
+    """Readable run name from the composed choices, e.g. ``resnet50-random-events50ms-day_sun-cpu-seed0`` (windows of
+    N events: ``events_fixed_count23000ev``); a run whose ImageNet weights were unavailable and that fell back to
+    random init says so (``imagenet-fallback-random``)."""
     init = tags["init"]
     if tags.get("init_effective", "").startswith("random") and init != "random":
         init = f"{init}-fallback-random"
-    return (
-        f"{tags['model']}-{init}-{tags['modality']}{tags['window_ms']}ms-{tags['subset']}-"
-        f"{tags['preset']}-seed{tags['seed']}"
-    )
+    window = f"{tags['window_events']}ev" if "window_events" in tags else f"{tags['window_ms']}ms"
+    return f"{tags['model']}-{init}-{tags['modality']}{window}-{tags['subset']}-{tags['preset']}-seed{tags['seed']}"
 
 
 def flat_params(cfg: DictConfig) -> dict[str, Any]:
