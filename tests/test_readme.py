@@ -47,6 +47,8 @@ APPEND = {
     "evsteer-train model=resnet18 modality=diff subset=night": CFG,
     "evsteer-train init=imagenet init.weights_path=/path/resnet50-0676ba61.pth": CFG,
     "evsteer-train preset=smoke": CFG,
+    "evsteer-train modality=events_fixed_count subset=night": CFG,
+    "evsteer-train modality=grayscale modality.window_events=23000": CFG,
     "evsteer-train callbacks.slim_checkpoints.keep_last=true": CFG,
     # never against the checkout: the clean commands remove files
     **{f"evsteer-clean{flag}": " paths.root_dir={tmp}" for flag in (" --dry-run", "", " --data")},
