@@ -9,10 +9,11 @@
    >= 25x histogram2d.
 2. Whole preparation of recordings one after another in one fresh process (default: the first 3 of the default
    synthetic dataset; without it a 30 s recording at ~1 M events/s with 20 fps frames written into ``--workdir``):
-   events at 50 ms (paper and cpu preparation), grayscale frames, and the voxel grid and the time surface beside
-   them (paper preparation); recording seconds per wall second (numba's one-time start of ~0.5 s included; the
-   files read once before, so that the disk is not measured), where the time goes and the cache's size. Targets:
-   >= 50x real time per core for event counts and frames, >= 20x for the voxel grid and the time surface.
+   events at 50 ms (paper and cpu preparation), grayscale frames, events over fixed-count windows
+   (``events_fixed_count``, which reads the events twice: once for the window edges), and the voxel grid and the
+   time surface (paper preparation); recording seconds per wall second (numba's one-time start of ~0.5 s included;
+   the files read once before, so that the disk is not measured), where the time goes and the cache's size.
+   Targets: >= 50x real time per core for event counts and frames, >= 20x for the other three.
 3. Reading samples back (``SampleSet.inputs`` / ``context``) in random batches of 16, as a data loader does:
    samples per second against the ~25-100 samples/s that CPU models consume.
 """
@@ -49,6 +50,7 @@ DEFAULT_DATASET = PROJECT_ROOT / "data" / "synthetic" / "default"
 PREPARATIONS = (  # (modality, preparation, target in x real time per core)
     ("events", "paper", 50),
     ("events", "cpu", 50),
+    ("events_fixed_count", "cpu", 20),
     ("grayscale", "cpu", 50),
     ("voxel", "paper", 20),
     ("time_surface", "paper", 20),
@@ -158,7 +160,7 @@ def representation_and_spec(modality: str, preparation: str):
             cfg = compose("prepare", overrides=[f"modality={modality}", f"preparation={preparation}"])
     representation = instantiate(cfg.modality)
     prep = OmegaConf.to_container(cfg.preparation, resolve=True)
-    return representation, prep, recording_spec(prep, representation.cache_kind, representation.window_us)
+    return representation, prep, recording_spec(prep, representation)
 
 
 def prepare_each(paths: list[Path], modality: str, preparation: str) -> list[dict[str, float]]:
@@ -201,8 +203,7 @@ def bench_recordings(figures: Figures, paths: list[Path]) -> None:
             f"{k} {v:.2f} s ({v / total:.0%})" for k, v in {**stages, "other": total - sum(stages.values())}.items()
         )
         print(
-            f"== preparation of {len(paths)} recordings in one fresh process, {modality} "
-            f"@ {spec.window_us / 1e3:g} ms, {size}"
+            f"== preparation of {len(paths)} recordings in one fresh process, {modality} @ {spec.window_name}, {size}"
         )
         print(f"   {recording_s:.1f} recording s in {total:.2f} s: {split}")
         print(f"   cache: {sum(t['bytes'] for t in timings) / 1e6 / recording_s * 60:.1f} MB per recording minute")
@@ -214,7 +215,7 @@ def bench_recordings(figures: Figures, paths: list[Path]) -> None:
             f"{first['recording_s'] / first['total']:.1f}x real time"
         )
         figures.add(
-            f"preparation, {modality} {size} @ {spec.window_us / 1e3:g} ms",
+            f"preparation, {modality} {size} @ {spec.window_name}",
             recording_s / total,
             "x real time",
             "real time",

@@ -274,7 +274,7 @@ def test_the_paper_cache_key_is_unchanged(tmp_path):
     os.utime(recording, ns=(1_700_000_000_000_000_000,) * 2)
     with initialize_config_dir(str(CONF_DIR), version_base="1.3"):
         cfg = compose("prepare", overrides=["preparation=paper"])
-    spec = recording_spec(OmegaConf.to_container(cfg.preparation, resolve=True), "events", WINDOW_US)
+    spec = recording_spec(OmegaConf.to_container(cfg.preparation, resolve=True), instantiate(cfg.modality))
     assert spec.key(recording) == PAPER_CACHE_KEY
 
 

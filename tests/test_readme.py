@@ -49,6 +49,8 @@ APPEND = {
     "evsteer-train preset=smoke": CFG,
     "evsteer-train modality=voxel modality.bins=5 modality.polarity=split": CFG,
     "evsteer-train modality=time_surface modality.tau_ms=50": CFG,
+    "evsteer-train modality=events_fixed_count subset=night": CFG,
+    "evsteer-train modality=grayscale modality.window_events=23000": CFG,
     "evsteer-train callbacks.slim_checkpoints.keep_last=true": CFG,
     "evsteer-train dataset=ddd20 dataset.root=/path/to/ddd20 preparation=ddd20 subset=all model=resnet18": CFG,
     "evsteer-train preset=smoke preparation=ddd20": CFG,

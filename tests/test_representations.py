@@ -182,7 +182,7 @@ def cache_of(manifest, root, modality: str, *overrides: str) -> Path:
     cfg = compose_cfg(manifest, root / "cache", f"modality={modality}", *overrides)
     representation = instantiate(cfg.modality)
     prep = OmegaConf.to_container(cfg.preparation, resolve=True)
-    spec = recording_spec(prep, representation.cache_kind, representation.window_us)
+    spec = recording_spec(prep, representation)
     out = root / f"{modality}-{stable_hash(list(overrides))}.h5"
     prepare_recording(root / "rec0.hdf5", spec, representation, out)
     return out

@@ -117,7 +117,7 @@ class TimeSurface(Representation):
         surfaces_ds = spec.create_dataset(f, "surfaces", (grid.n, 2, *spec.output_size), STORED_DTYPE)
         latest = no_events(spec.output_size)
         tau_us = float(self.tau_ms) * 1000.0
-        for start, stop in spec.spans(grid.n):
+        for start, stop in spec.spans(grid):
             t0 = time.perf_counter()
             events = rec.events(int(grid.edge(start)), int(grid.edge(stop)))
             timing["decode"] += time.perf_counter() - t0

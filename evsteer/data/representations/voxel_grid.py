@@ -196,7 +196,7 @@ class VoxelGrid(Representation):
         self, rec: Recording, f: h5py.File, grid: WindowGrid, spec: RecordingSpec, timing: MutableMapping[str, float]
     ) -> None:
         voxels_ds = spec.create_dataset(f, "voxels", (grid.n, self.channels, *spec.output_size), np.float16)
-        for start, stop in spec.spans(grid.n):
+        for start, stop in spec.spans(grid):
             t0 = time.perf_counter()
             events = rec.events(int(grid.edge(start)), int(grid.edge(stop)))
             timing["decode"] += time.perf_counter() - t0
