@@ -16,6 +16,7 @@ defaults:
   - logger: mlflow
   - preset: cpu             # the budget: smoke (CI, ~1 min), cpu (the 2-core machine), paper (a GPU)
   - table: null             # set by the paper-table sweeps (evsteer-reproduce)
+  - hparams_search: null    # hparams_search=optuna: a hyperparameter search of the cell (with -m)
 
 seed: 0
 ckpt_path: null             # resume from this checkpoint (<run dir>/checkpoints/last.ckpt); new ones go beside it
@@ -31,6 +32,7 @@ optimizer:
   _target_: torch.optim.Adam
   _partial_: true
   lr: 1.0e-4
+  weight_decay: 0.0         # L2 penalty (Adam's); none in the released code
 scheduler:
   _target_: torch.optim.lr_scheduler.LambdaLR
   _partial_: true

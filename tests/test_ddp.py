@@ -143,13 +143,16 @@ def test_training_parts_make_equal_steps_and_evaluation_parts_skip_empty_ones():
     assert [len(p) for p in ranks_batches(14, 2, 4, equal_steps=True)] == [2, 2, 2, 2]  # 8 + 6: 2 2 1 1
 
 
-def test_new_trainer_keys_at_their_defaults_keep_the_config_hash(tmp_path):
+def test_new_keys_at_their_defaults_keep_the_config_hash(tmp_path):
     cfg = compose_job(["preset=smoke", f"paths.output_dir={tmp_path}"])
     before = OmegaConf.create(OmegaConf.to_container(cfg))  # the config as it was before these keys
     for dotted in (*HASHED_AWAY_FROM, "trainer.strategy"):
-        del before.trainer[dotted.split(".")[1]]
+        group, key = dotted.split(".")
+        del before[group][key]
     assert config_hash(cfg) == config_hash(before)
     cfg.trainer.num_nodes = 2
+    assert config_hash(cfg) != config_hash(before)
+    cfg.trainer.num_nodes, cfg.optimizer.weight_decay = 1, 1e-4
     assert config_hash(cfg) != config_hash(before)
 
 

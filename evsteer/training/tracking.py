@@ -64,7 +64,7 @@ BOOKKEEPING_KEYS = (
 )
 
 # Keys added after runs were made, hashed only away from the value those runs had, so that their hashes stay.
-HASHED_AWAY_FROM = {"trainer.num_nodes": 1, "trainer.sync_batchnorm": False}
+HASHED_AWAY_FROM = {"trainer.num_nodes": 1, "trainer.sync_batchnorm": False, "optimizer.weight_decay": 0.0}
 
 
 def ensure_experiment(tracking_uri: str, name: str, artifact_location: str | None) -> str:
@@ -299,13 +299,15 @@ def unavailable_record(client: MlflowClient, experiment_id: str, config_hash: st
 
 def run_name(tags: Mapping[str, str]) -> str:
     """Readable run name from the composed choices, e.g. ``resnet50-random-events50ms-day_sun-cpu-seed0``; a run
-    whose ImageNet weights were unavailable and that fell back to random init says so (``imagenet-fallback-random``)."""
+    whose ImageNet weights were unavailable and that fell back to random init says so (``imagenet-fallback-random``),
+    and a hyperparameter search's trial ends with its number (``-trial3``)."""
     init = tags["init"]
     if tags.get("init_effective", "").startswith("random") and init != "random":
         init = f"{init}-fallback-random"
+    trial = f"-trial{tags['search_trial']}" if "search_trial" in tags else ""
     return (
         f"{tags['model']}-{init}-{tags['modality']}{tags['window_ms']}ms-{tags['subset']}-"
-        f"{tags['preset']}-seed{tags['seed']}"
+        f"{tags['preset']}-seed{tags['seed']}{trial}"
     )
 
 

@@ -41,7 +41,7 @@ from evsteer.models.resnet import ImageNetWeightsError, load_imagenet_state_dict
 from evsteer.paths import CONF_SOURCE
 from evsteer.probe import linear_probe
 from evsteer.schema import check_ranges
-from evsteer.training import tracking
+from evsteer.training import search, tracking
 from evsteer.training.claims import claim_cell
 from evsteer.training.datamodule import SteeringDataModule
 from evsteer.training.module import NonFiniteMetricsError, SteeringRegressor
@@ -68,6 +68,8 @@ def check_config(cfg: DictConfig) -> None:
             f"model={cfg.model.name} needs inputs of at least {min_px} x {min_px} pixels, but "
             f"preparation.output_size is {size}: choose a larger preparation.output_size or another model"
         )
+    multirun = HydraConfig.initialized() and HydraConfig.get().mode == RunMode.MULTIRUN
+    search.check_search(cfg, multirun)
     if cfg.ckpt_path is not None and not Path(cfg.ckpt_path).is_file():
         raise ConfigError(f"ckpt_path={cfg.ckpt_path}: no checkpoint file there")
     if cfg.trainer.sync_batchnorm and cfg.trainer.accelerator == "cpu":
@@ -75,7 +77,7 @@ def check_config(cfg: DictConfig) -> None:
             "trainer.sync_batchnorm=true needs GPUs (torch's SyncBatchNorm does not run on the CPU): leave it false "
             "with trainer.accelerator=cpu"
         )
-    if relaunches_command(cfg.trainer) and HydraConfig.initialized() and HydraConfig.get().mode == RunMode.MULTIRUN:
+    if relaunches_command(cfg.trainer) and multirun:
         raise ConfigError(
             f"trainer.strategy={cfg.trainer.strategy} with trainer.devices={cfg.trainer.devices} starts every other "
             f"process as a copy of this command, which in a Hydra multirun (-m, or a table sweep) would start the "
@@ -255,9 +257,67 @@ def fit_only(
     return {}
 
 
+def fit_trial(
+    trainer: pl.Trainer,
+    module: SteeringRegressor,
+    datamodule: SteeringDataModule,
+    ckpt_path: str | None,
+    stop: StopOnSignals,
+    logger: MLFlowLogger,
+    metric: str,
+) -> dict[str, float]:
+    """A hyperparameter search's trial: the fit and its validation only (no probe, no test split: the search must
+    not see it); returns the best validation value of ``metric`` over the epochs (``best/<metric>``), logged too."""
+    trainer.fit(module, datamodule=datamodule, ckpt_path=ckpt_path)
+    leave_process_group()
+    stop.check()
+    best = {search.best_key(metric): search.best_of_epochs(logger.experiment, logger.run_id, metric)}
+    logger.log_metrics(best)
+    return best
+
+
+def fit_and_test(
+    cfg: DictConfig,
+    trainer: pl.Trainer,
+    module: SteeringRegressor,
+    datamodule: SteeringDataModule,
+    data: Any,
+    output_dir: Path,
+    trainer_kwargs: dict[str, Any],
+    stop: StopOnSignals,
+) -> dict[str, float]:
+    """A run's work once its inputs are logged: the linear probe, the fit, then the best checkpoint on the test and
+    the training split, with the test predictions as an artifact; returns the final metrics."""
+    logger = trainer_kwargs["logger"]
+    client, run_id = logger.experiment, logger.run_id
+    probe = linear_probe(data, cfg.probe.grid, cfg.probe.alphas)
+    logger.log_metrics(probe.metrics())
+    log.info("\n".join(probe.report()))
+    trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.ckpt_path)
+    leave_process_group()
+    stop.check()
+    client.update_run(run_id, status="RUNNING")  # fit's teardown marked the run finished; the test is to come
+    evaluator, best = evaluation_after_fit(cfg, trainer, datamodule, trainer_kwargs)
+    evaluator.test(module, datamodule=datamodule, ckpt_path=best)
+    stop.check()
+    test = {k: float(v) for k, v in evaluator.callback_metrics.items() if k.startswith("test/")}
+    train_split = training_split_metrics(evaluator, module, datamodule, best)
+    stop.check()
+    logger.log_metrics(train_split)
+    predictions = tracking.write_predictions(
+        output_dir / "test_predictions.csv",
+        data.split("test"),
+        module.test_predictions,
+        recordings=data.info.get("recordings"),
+    )
+    client.log_artifact(run_id, str(predictions))
+    return {**test, **train_split, **probe.metrics()}
+
+
 def train(cfg: DictConfig) -> dict[str, float]:
     """One run of the composed config; returns its final metrics (``tracking.final_metrics``): the best
-    checkpoint's on the test and the training split, and the linear probe's.
+    checkpoint's on the test and the training split, and the linear probe's; a search trial's (``hparams_search``)
+    are its best validation value alone (``fit_trial``).
 
     In a table sweep a cell that already has a finished run of the same config is not trained again (the run is
     counted in this sweep too), and a cell that cannot run (ImageNet weights unavailable) is recorded as such.
@@ -273,6 +333,9 @@ def train(cfg: DictConfig) -> dict[str, float]:
 def _train(cfg: DictConfig, stop: StopOnSignals) -> dict[str, float]:
     """``train`` with its signal handlers in place."""
     tags = tracking.run_tags(cfg)
+    metric = search.objective(cfg)
+    if metric is not None and launched_as_global_zero():
+        tags.update(search.trial_tags())
     weights = init_weights(cfg)
     if weights.fell_back:
         tags["init_effective"] = "random (ImageNet weights unavailable)"
@@ -320,28 +383,10 @@ def _train(cfg: DictConfig, stop: StopOnSignals) -> dict[str, float]:
     client, run_id = logger.experiment, logger.run_id
     try:
         log_inputs(logger, cfg, data, output_dir)
-        probe = linear_probe(data, cfg.probe.grid, cfg.probe.alphas)
-        logger.log_metrics(probe.metrics())
-        log.info("\n".join(probe.report()))
-        trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.ckpt_path)
-        leave_process_group()
-        stop.check()
-        client.update_run(run_id, status="RUNNING")  # fit's teardown marked the run finished; the test is to come
-        evaluator, best = evaluation_after_fit(cfg, trainer, datamodule, trainer_kwargs)
-        evaluator.test(module, datamodule=datamodule, ckpt_path=best)
-        stop.check()
-        test = {k: float(v) for k, v in evaluator.callback_metrics.items() if k.startswith("test/")}
-        train_split = training_split_metrics(evaluator, module, datamodule, best)
-        stop.check()
-        logger.log_metrics(train_split)
-        predictions = tracking.write_predictions(
-            output_dir / "test_predictions.csv",
-            data.split("test"),
-            module.test_predictions,
-            recordings=data.info.get("recordings"),
-        )
-        client.log_artifact(run_id, str(predictions))
-        final = {**test, **train_split, **probe.metrics()}
+        if metric is not None:
+            final = fit_trial(trainer, module, datamodule, cfg.ckpt_path, stop, logger, metric)
+        else:
+            final = fit_and_test(cfg, trainer, module, datamodule, data, output_dir, trainer_kwargs, stop)
         check_finite(tracking.run_name(tags), final)
     except BaseException as exc:
         killed = exc if isinstance(exc, Killed) else stop.killed()
@@ -361,10 +406,12 @@ tracking.code_version()  # the commit of the code this process loaded
 @reports_user_errors
 @hydra.main(version_base="1.3", config_path=CONF_SOURCE, config_name="train")
 def main(cfg: DictConfig) -> float:
-    """Console entry point; returns the test RMSE (for Hydra sweepers that optimise)."""
+    """Console entry point; returns what a Hydra sweeper that optimises reads: in a search (``hparams_search``) the
+    trial's best validation value, else the test RMSE."""
     with user_errors_in_one_line():
         check_ranges(cfg)
-        return train(cfg).get("test/rmse_deg", float("nan"))
+        metric = search.objective(cfg)
+        return train(cfg).get("test/rmse_deg" if metric is None else search.best_key(metric), float("nan"))
 
 
 if __name__ == "__main__":
