@@ -74,7 +74,7 @@ def search_space(config: DictConfig) -> dict[str, str]:
     space = {str(key): str(value) for key, value in (config.hydra.sweeper.get("params") or {}).items()}
     for override in OverridesParser.create().parse_overrides(list(config.hydra.overrides.task)):
         if override.is_sweep_override():
-            space[override.get_key_element()] = override.get_value_element_as_str()
+            space[override.key_or_group] = override.get_value_string()
     return space
 
 
