@@ -39,6 +39,7 @@ PLUGINS = {
     "parallel": "hydra_plugins.hydra_joblib_launcher",
     "slurm": "hydra_plugins.hydra_submitit_launcher",
     "ray": "hydra_plugins.hydra_ray_launcher, ray",
+    "optuna": "hydra_plugins.hydra_optuna_sweeper, optuna",
 }
 
 # README command (its comment stripped) -> what is appended to make it light ...
@@ -100,6 +101,11 @@ REPLACE = {
     ),
     "evsteer-train -m hydra/launcher=ray +hydra.launcher.ray.remote.num_gpus=1 trainer=gpu model=resnet18,resnet50": (
         f"evsteer-train hydra/launcher=ray +hydra.launcher.ray.remote.num_gpus=1 trainer=gpu{LAUNCHER}'num_gpus: 1'"
+    ),
+    # the search's sweeper is composed (tests/test_optuna.py runs searches)
+    "evsteer-train -m hparams_search=optuna model=resnet18 modality=events hydra.sweeper.n_trials=20": (
+        f"evsteer-train hparams_search=optuna model=resnet18 modality=events hydra.sweeper.n_trials=20{LAUNCHER}"
+        "OptunaSweeper"
     ),
     # a server URI: the experiment takes the server's artifact root
     "evsteer-reproduce table1 preset=smoke hydra/launcher=joblib hydra.launcher.n_jobs=2 "
