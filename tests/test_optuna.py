@@ -19,6 +19,8 @@ from prepare_helpers import write_dataset
 
 from evsteer.tables.spec import compose_job, compose_train
 from evsteer.training import search, tracking
+from evsteer.training import train as train_module
+from evsteer.training.module import NonFiniteMetricsError
 from evsteer.training.train import check_config
 
 # The configured search space (conf/hparams_search/optuna.yaml).
@@ -183,6 +185,24 @@ def test_the_search_space_is_the_sweeper_params_and_the_command_lines_sweeps():
         }
     )
     assert search.search_space(config) == {"optimizer.lr": "tag(log, interval(1e-5, 1e-2))", "seed": "choice(0, 1)"}
+
+
+@pytest.mark.parametrize(
+    "overrides, outcome, value",
+    [
+        (["hparams_search=optuna"], {"best/val/rmse_deg": 3.0, "test/rmse_deg": 1.0}, 3.0),
+        (["hparams_search=optuna"], NonFiniteMetricsError("train/loss is nan"), math.inf),  # diverged: the worst
+        ([], {"best/val/rmse_deg": 3.0, "test/rmse_deg": 1.0}, 1.0),  # outside a search, as before
+    ],
+)
+def test_a_trial_gives_the_sweeper_its_best_validation_value(monkeypatch, overrides, outcome, value):
+    def fake_train(cfg):
+        if isinstance(outcome, Exception):
+            raise outcome
+        return outcome
+
+    monkeypatch.setattr(train_module, "train", fake_train)
+    assert train_module.sweeper_value(compose_train(overrides)) == value
 
 
 def fake_run(status: str, value: float | None) -> Run:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import os
 import sys
 import warnings
@@ -400,18 +401,30 @@ def _train(cfg: DictConfig, stop: StopOnSignals) -> dict[str, float]:
     return final
 
 
+def sweeper_value(cfg: DictConfig) -> float:
+    """The run's value for a Hydra sweeper that optimises: in a search (``hparams_search``) the trial's best
+    validation value, infinite for a trial whose training diverged (its run ends FAILED; the sampler takes it for the
+    worst and the search goes on, where an error would stop it), else the test RMSE."""
+    metric = search.objective(cfg)
+    if metric is None:
+        return train(cfg).get("test/rmse_deg", float("nan"))
+    try:
+        return train(cfg).get(search.best_key(metric), float("nan"))
+    except NonFiniteMetricsError as exc:
+        log.warning("%s; the search takes this trial for the worst (inf) and goes on", exc)
+        return math.inf
+
+
 tracking.code_version()  # the commit of the code this process loaded
 
 
 @reports_user_errors
 @hydra.main(version_base="1.3", config_path=CONF_SOURCE, config_name="train")
 def main(cfg: DictConfig) -> float:
-    """Console entry point; returns what a Hydra sweeper that optimises reads: in a search (``hparams_search``) the
-    trial's best validation value, else the test RMSE."""
+    """Console entry point; returns the run's value for a Hydra sweeper that optimises (``sweeper_value``)."""
     with user_errors_in_one_line():
         check_ranges(cfg)
-        metric = search.objective(cfg)
-        return train(cfg).get("test/rmse_deg" if metric is None else search.best_key(metric), float("nan"))
+        return sweeper_value(cfg)
 
 
 if __name__ == "__main__":
