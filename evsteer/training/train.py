@@ -272,6 +272,7 @@ def fit_trial(
     trainer.fit(module, datamodule=datamodule, ckpt_path=ckpt_path)
     leave_process_group()
     stop.check()
+    logger.experiment.update_run(logger.run_id, status="RUNNING")  # fit's teardown marked it finished: not yet
     best = {search.best_key(metric): search.best_of_epochs(logger.experiment, logger.run_id, metric)}
     logger.log_metrics(best)
     return best
