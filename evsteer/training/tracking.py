@@ -70,6 +70,7 @@ HASHED_AWAY_FROM = {
     "modality.window_events": None,
     "preparation.split.mode": "alternating",
     "preparation.split.train_fraction": 0.7,
+    "optimizer.weight_decay": 0.0,
 }
 
 
@@ -308,12 +309,16 @@ def unavailable_record(client: MlflowClient, experiment_id: str, config_hash: st
 def run_name(tags: Mapping[str, str]) -> str:
     """Readable run name from the composed choices, e.g. ``resnet50-random-events50ms-day_sun-cpu-seed0`` (windows of
     N events: ``events_fixed_count23000ev``); a run whose ImageNet weights were unavailable and that fell back to
-    random init says so (``imagenet-fallback-random``)."""
+    random init says so (``imagenet-fallback-random``), and a hyperparameter search's trial ends with its number
+    (``-trial3``)."""
     init = tags["init"]
     if tags.get("init_effective", "").startswith("random") and init != "random":
         init = f"{init}-fallback-random"
     window = f"{tags['window_events']}ev" if "window_events" in tags else f"{tags['window_ms']}ms"
-    return f"{tags['model']}-{init}-{tags['modality']}{window}-{tags['subset']}-{tags['preset']}-seed{tags['seed']}"
+    trial = f"-trial{tags['search_trial']}" if "search_trial" in tags else ""
+    return (
+        f"{tags['model']}-{init}-{tags['modality']}{window}-{tags['subset']}-{tags['preset']}-seed{tags['seed']}{trial}"
+    )
 
 
 def flat_params(cfg: DictConfig) -> dict[str, Any]:
