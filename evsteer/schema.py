@@ -44,9 +44,9 @@ def bounded(
     return field(default=default, metadata={k: v for k, v in limits.items() if v is not None})
 
 
-def one_of(*choices: str | None) -> Any:
-    """A schema field (value from the YAML) that must be one of ``choices``."""
-    return field(default=MISSING, metadata={"choices": choices})
+def one_of(*choices: str | None, default: Any = MISSING) -> Any:
+    """A schema field (value from the YAML, or ``default``) that must be one of ``choices``."""
+    return field(default=default, metadata={"choices": choices})
 
 
 @dataclass
@@ -102,8 +102,9 @@ class SignalsSchema:
 
 @dataclass
 class SplitSchema:
-    mode: str = one_of("alternating", "fraction")  # the paper's sequences, or Hu et al.'s share of each recording
-    train_fraction: Number = bounded(gt=0, lt=1)  # mode fraction: the first share of each recording trains
+    # the paper's sequences, or Hu et al.'s share of each recording; the defaults are those hashed away (tracking)
+    mode: str = one_of("alternating", "fraction", default="alternating")
+    train_fraction: Number = bounded(gt=0, lt=1, default=0.7)  # mode fraction: the first share of each recording
     train_s: Number = bounded(gt=0)
     test_s: Number = bounded(gt=0)
     guard_s: Number = bounded(ge=0)

@@ -16,9 +16,10 @@ from mlflow.tracking import MlflowClient
 from omegaconf import OmegaConf
 from prepare_helpers import compose_cfg, prepare_config, steering_at, write_dataset
 
-from evsteer.data.cache import WindowGrid, every_nth, prepare_recording
+from evsteer.data.cache import WindowGrid, every_nth, prepare_recording, window_grid
 from evsteer.data.ddd17 import Recording, RecordingError
 from evsteer.data.representations import EventCounts
+from evsteer.data.representations.cells import window_bounds
 from evsteer.data.settings import PreparationError, RecordingSpec, recording_spec
 from evsteer.errors import one_line
 from evsteer.schema import RangeError, check_ranges
@@ -290,3 +291,40 @@ def test_a_smoke_run_on_n_event_windows_finishes(tmp_path):
     assert run.data.tags["window_events"] == "23000"
     assert run.info.run_name == "pilotnet-random-events_fixed_count23000ev-day_sun-smoke-seed0"
     assert int(run.data.params["prepared.n_test"]) > 0
+
+
+class TiedStamps:
+    """A recording stand-in whose events come ten to a stamp, as in a DAVIS readout burst."""
+
+    path = "tied.hdf5"
+    host_span_us = (0, 100)
+
+    def events(self, t0: int, t1: int) -> np.ndarray:
+        t = np.repeat(np.arange(0, 100, 10, dtype=np.int64), 10)
+        return np.rec.fromarrays([t[(t >= t0) & (t < t1)]], names="t")
+
+
+def test_more_than_n_events_on_one_stamp_make_no_empty_window(first):
+    """Edges at events 0, 4, 8, ... of 10 events per stamp would repeat stamps: the empty windows are left out, so
+    every window holds events and the voxel grid and time surface can bound them."""
+    spec = dataclasses.replace(first.spec, window_events=4, read_span_us=30)
+    grid = window_grid(TiedStamps(), spec, {"window_edges": 0.0})
+    assert grid.edges.tolist() == list(range(0, 100, 10))
+    stamps = TiedStamps().events(0, 100).t
+    assert (np.diff(window_bounds(np.rec.fromarrays([stamps], names="t"), grid.edges)) >= 4).all()
+
+
+@pytest.mark.parametrize("modality", ["voxel", "time_surface"])
+def test_the_ddd20_split_on_n_event_windows_of_the_new_representations(prepared, tmp_path, modality):
+    """The fraction split of ``preparation=ddd20`` over N-event windows of a voxel grid or a time surface: every
+    split has samples, and within each recording training comes first, then validation, then test."""
+    cfg, _ = prepared
+    over = [f"modality={modality}", f"modality.window_events={N}", f"preparation.output_size={SIZE}"]
+    data = prepare_config(compose_cfg(Path(cfg.dataset.manifest), tmp_path, "preparation=ddd20", *over))
+    parts = [data.split(name) for name in ("train", "val", "test")]
+    assert min(len(p) for p in parts) > 5
+    for r in range(2):
+        times = [p.t_us[p.recording == r] for p in parts]
+        assert times[0].max() < times[1].min() and times[1].max() < times[2].min()
+    x = data.split("test").inputs(np.arange(3))
+    assert x.shape == (3, *data.input_shape) and x.shape[2:] == tuple(SIZE) and 0 <= x.min() and x.max() <= 1

@@ -221,3 +221,11 @@ def test_the_best_trial_is_the_finished_one_of_least_finite_value():
     ]
     assert search.best_trial(runs, "val/loss") is runs[4]
     assert search.best_trial(runs[1:4], "val/loss") is None
+
+
+def test_the_optuna_sweeper_outside_a_search_is_refused():
+    """Outside ``hparams_search`` a run returns its test RMSE: an optimising sweeper would tune on the test split."""
+    cfg = compose_job(["hydra/sweeper=optuna", "preset=smoke", "paths.root_dir=/tmp/h"])
+    with pytest.raises(search.SearchError, match="hydra/sweeper=optuna without hparams_search=optuna"):
+        search.check_search(cfg, True)
+    search.check_search(compose_job(["preset=smoke", "paths.root_dir=/tmp/h"]), True)

@@ -43,7 +43,7 @@ log = logging.getLogger(__name__)
 @dataclass(frozen=True, eq=False)
 class WindowGrid:
     """Consecutive windows on the host clock (µs), window k = [edge(k), edge(k + 1)), of one length (``regular``)
-    or of one number of events (``window_grid``); ``edges`` int64 (n + 1,), non-decreasing."""
+    or of one number of events (``window_grid``); ``edges`` int64 (n + 1,), increasing."""
 
     edges: np.ndarray
 
@@ -81,7 +81,8 @@ def window_grid(rec: Recording, spec: RecordingSpec, timing: MutableMapping[str,
     """The windows of a recording's host span under ``spec``: of ``window_us`` from its first packet, or of N =
     ``window_events`` polarity events from its first event: window k holds events [k N, (k + 1) N) and ends at
     the stamp of event (k + 1) N, the first one after it (events that share the stamp of an edge fall in the later
-    window). Their stamps are read ``read_span_us`` at a time, a second decoding pass over the events."""
+    window, and where more than N share one stamp, the windows that would be empty are left out: a window then
+    holds more than N). Their stamps are read ``read_span_us`` at a time, a second decoding pass over the events."""
     t_origin, t_last = rec.host_span_us
     if spec.window_events is None:
         grid = WindowGrid.regular(t_origin, spec.window_us, (t_last - t_origin) // spec.window_us)
@@ -97,6 +98,7 @@ def window_grid(rec: Recording, spec: RecordingSpec, timing: MutableMapping[str,
         (rec.events(a, min(a + spec.read_span_us, t_last))["t"] for a in spans), spec.window_events
     )
     timing["window_edges"] += time.perf_counter() - start
+    edges = np.unique(edges)  # more than N events on one stamp: its window takes them all, none is empty
     if len(edges) < 2:
         raise RecordingError(
             f"{rec.path}: {total} polarity events in the recording, too few for one window of {spec.window_name} "

@@ -156,7 +156,7 @@ def write_manifest(path: str | os.PathLike, entries: Iterable[ManifestEntry]) ->
                     e.config_hash or "",
                 ]
                 + ([] if not rotation else ["" if e.rotate180 is None else int(e.rotate180)])
-                + ([] if not cutting else ["" if v is None else f"{v:g}" for v in (e.cut_start_s, e.cut_end_s)])
+                + ([] if not cutting else ["" if v is None else repr(float(v)) for v in (e.cut_start_s, e.cut_end_s)])
             )
     return path
 

@@ -52,6 +52,14 @@ def check_search(cfg: DictConfig, multirun: bool) -> None:
     """Refuse a search config that would not search, or whose objective could see the test split."""
     metric = objective(cfg)
     if metric is None:
+        sweeper = (
+            OmegaConf.select(HydraConfig.get(), "sweeper._target_", default="") if HydraConfig.initialized() else ""
+        )
+        if multirun and "Optuna" in str(sweeper):
+            raise SearchError(
+                "hydra/sweeper=optuna without hparams_search=optuna: its trials would be judged on the test split; "
+                "search with evsteer-train -m hparams_search=optuna ..."
+            )
         return
     if not multirun:
         raise SearchError(

@@ -405,7 +405,8 @@ def _train(cfg: DictConfig, stop: StopOnSignals) -> dict[str, float]:
 def sweeper_value(cfg: DictConfig) -> float:
     """The run's value for a Hydra sweeper that optimises: in a search (``hparams_search``) the trial's best
     validation value, infinite for a trial whose training diverged (its run ends FAILED; the sampler takes it for the
-    worst and the search goes on, where an error would stop it), else the test RMSE."""
+    worst and the search goes on, where an error would stop it), else the test RMSE (for Hydra's basic sweeper,
+    which ignores it: an optimising sweeper outside a search is refused by ``search.check_search``)."""
     metric = search.objective(cfg)
     if metric is None:
         return train(cfg).get("test/rmse_deg", float("nan"))

@@ -109,7 +109,7 @@ class TimeSurface(Representation):
     @property
     def cache_kind(self) -> str:  # type: ignore[override]
         """The decay time decides what the cache holds, so it enters its key."""
-        return f"time_surface-{float(self.tau_ms):g}ms"
+        return f"time_surface-{float(self.tau_ms)!r}ms"
 
     def write_cache(
         self, rec: Recording, f: h5py.File, grid: WindowGrid, spec: RecordingSpec, timing: MutableMapping[str, float]
