@@ -223,7 +223,12 @@ def test_the_ddd20_recordings_are_found_in_subfolders_and_missing_ones_named(dri
                 f"preparation.cache_dir={tmp_path}/cache",
             ],
         )
-    with pytest.raises(PreparationError, match=r"do not exist: .*rec1499657850\.hdf5"):
+    with pytest.raises(
+        ManifestError, match=r"14 of the 15 recordings chosen are not in .* \(first: rec1499657850\.hdf5\)"
+    ):
+        prepare_config(cfg)
+    cfg.dataset.root = str(tmp_path / "absent")
+    with pytest.raises(ManifestError, match=r"absent, a folder that does not exist .*point dataset.root at"):
         prepare_config(cfg)
     (tmp_path / "aug01").mkdir()
     (tmp_path / "aug01" / "rec1499656391.hdf5").symlink_to(drives / "rec1.hdf5")

@@ -246,3 +246,15 @@ class ManifestDataset:
         if self.recordings is not None:
             entries = found_by_name(entries, self.recordings)
         return [e if e.rotate180 is not None else replace(e, rotate180=self.rotate180) for e in entries]
+
+    def require_files(self, entries: Sequence[ManifestEntry]) -> None:
+        """Refuse (``ManifestError``) entries whose recordings are missing, naming the folder they were looked for
+        in and the key that moves it (for a manifest kept apart from its recordings, such as DDD20's)."""
+        missing = [e.file for e in entries if not e.file.is_file()]
+        if not missing or self.recordings is None:
+            return
+        where = "" if self.recordings.is_dir() else ", a folder that does not exist"
+        raise ManifestError(
+            f"{self.manifest}: {len(missing)} of the {len(entries)} recordings chosen are not in {self.recordings}"
+            f"{where} or its subfolders (first: {missing[0].name}): point dataset.root at the folder that holds them"
+        )

@@ -44,6 +44,7 @@ def prepare(dataset: DictConfig, subset: str, modality: DictConfig, preparation:
     subsets = None if subset == ALL else [subset]
     manifest = source.manifest_path(subsets)
     chosen = select_subset(source.entries(subsets), subset, source=manifest)
+    source.require_files(chosen)
     files = [Path(e.file) for e in chosen]
     cache_dir = Path(prep["cache_dir"])
     rotations = [bool(e.rotate180) for e in chosen]
