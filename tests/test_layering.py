@@ -31,7 +31,7 @@ LAYERS = (  # lowest first
     ("evsteer.data.prepare",),
     ("evsteer.data.synthetic", "evsteer.models", "evsteer.probe"),
     ("evsteer.training",),
-    ("evsteer.tables",),
+    ("evsteer.tables", "evsteer.predict"),
     ("evsteer.cli",),
 )
 

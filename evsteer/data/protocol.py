@@ -17,6 +17,16 @@ from evsteer.data.split import LabelNormalizer, alternating_sequences, choose_va
 SPLITS = ("train", "val", "test")
 
 
+def recording_sequences(
+    t_start: np.ndarray, t_end: np.ndarray, t_origin: int, protocol: Protocol
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per window of one recording: its sequence id (from 0, even = train), whether that is a training sequence,
+    and whether the window is clear of the boundary guard; what ``assemble`` and ``evsteer-predict`` split by."""
+    local_seq, is_train = alternating_sequences(t_start, t_origin, protocol.train_us, protocol.test_us)
+    near = near_boundary(t_start, t_end, t_origin, protocol.train_us, protocol.test_us, protocol.guard_us)
+    return local_seq, is_train, ~near
+
+
 def assemble(
     caches: list[Path], spec: RecordingSpec, representation: Representation, protocol: Protocol
 ) -> PreparedData:
@@ -24,7 +34,7 @@ def assemble(
     training windows."""
     columns = defaultdict(list)
     input_rows, first_window = [], []
-    sequence_base = 0
+    sequence_base, sequence_bases = 0, []
     for r, path in enumerate(caches):
         with h5py.File(path, "r") as f:
             t_start, t_end = f["t_start_us"][:], f["t_end_us"][:]
@@ -35,9 +45,8 @@ def assemble(
             input_rows.append(rows)
             first_window.append(int(np.argmax(has_input)))
             usable = f["label_valid"][:] & has_input
-            t_origin = int(f.attrs["t_origin_us"])
-            local_seq, is_train = alternating_sequences(t_start, t_origin, protocol.train_us, protocol.test_us)
-            usable &= ~near_boundary(t_start, t_end, t_origin, protocol.train_us, protocol.test_us, protocol.guard_us)
+            local_seq, is_train, clear = recording_sequences(t_start, t_end, int(f.attrs["t_origin_us"]), protocol)
+            usable &= clear
             columns["labels_deg"].append(f["steering_deg"][:])
             columns["speed_kmh"].append(f["speed_kmh"][:])
         columns["t_us"].append(t_end)
@@ -46,6 +55,7 @@ def assemble(
         columns["window"].append(np.arange(len(t_end), dtype=np.int64))
         columns["is_train"].append(is_train)
         columns["usable"].append(usable)
+        sequence_bases.append(sequence_base)
         sequence_base += 2 * (int(local_seq.max()) // 2 + 1)  # ids stay unique across recordings, even = train
     c = {k: np.concatenate(v) for k, v in columns.items()}
     rng = np.random.default_rng(protocol.seed)
@@ -99,8 +109,13 @@ def assemble(
         "cache_version": CACHE_VERSION,
         "label_stats": normalizer.as_dict(),
         **fitted.fit_record(),
+        "fitted_representation": {
+            "_target_": f"{type(fitted).__module__}.{type(fitted).__qualname__}",
+            **asdict(fitted),
+        },
         "n_samples": {k: int(len(v)) for k, v in selected.items()},
         "n_sequences": {k: int(len(np.unique(c["sequence"][v]))) for k, v in selected.items()},
         "val_sequences": val_sequences.tolist(),
+        "sequence_base": sequence_bases,  # recording r's sequence ids are its own plus sequence_base[r]
     }
     return PreparedData(splits, normalizer, (representation.channels, *spec.output_size), info)

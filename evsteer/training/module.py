@@ -12,6 +12,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from evsteer.metrics import steering_metrics
+from evsteer.training.record import RECORD_KEY
 
 
 class NonFiniteMetricsError(FloatingPointError):
@@ -102,6 +103,11 @@ class SteeringRegressor(pl.LightningModule):
         self.denormalize = denormalize
         self._outputs: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = []
         self.test_predictions: dict[str, np.ndarray] = {}
+        self.run_record: dict | None = None  # ``record.run_record``: written into every checkpoint, for replaying
+
+    def on_save_checkpoint(self, checkpoint: dict) -> None:
+        if self.run_record is not None:
+            checkpoint[RECORD_KEY] = self.run_record
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.net(x)

@@ -45,6 +45,7 @@ from evsteer.training import tracking
 from evsteer.training.claims import claim_cell
 from evsteer.training.datamodule import SteeringDataModule
 from evsteer.training.module import NonFiniteMetricsError, SteeringRegressor
+from evsteer.training.record import run_record
 from evsteer.training.signals import Killed, StopOnSignals
 
 log = logging.getLogger(__name__)
@@ -318,6 +319,7 @@ def _train(cfg: DictConfig, stop: StopOnSignals) -> dict[str, float]:
     if not trainer.is_global_zero:
         return fit_only(trainer, module, datamodule, cfg.ckpt_path, stop)
     client, run_id = logger.experiment, logger.run_id
+    module.run_record = run_record(cfg, data.info, run_id)
     try:
         log_inputs(logger, cfg, data, output_dir)
         probe = linear_probe(data, cfg.probe.grid, cfg.probe.alphas)
@@ -326,6 +328,8 @@ def _train(cfg: DictConfig, stop: StopOnSignals) -> dict[str, float]:
         trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.ckpt_path)
         leave_process_group()
         stop.check()
+        if trainer.checkpoint_callback is not None and trainer.checkpoint_callback.best_model_path:
+            client.set_tag(run_id, "best_checkpoint", trainer.checkpoint_callback.best_model_path)  # evsteer-predict
         client.update_run(run_id, status="RUNNING")  # fit's teardown marked the run finished; the test is to come
         evaluator, best = evaluation_after_fit(cfg, trainer, datamodule, trainer_kwargs)
         evaluator.test(module, datamodule=datamodule, ckpt_path=best)

@@ -1,0 +1,1 @@
+"""Replaying a trained run on a recording (``evsteer-predict``): source -> infer -> render, video -> outputs."""
