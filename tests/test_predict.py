@@ -17,7 +17,7 @@ from mlflow.tracking import MlflowClient
 from PIL import Image, ImageDraw
 
 from evsteer.cli.predict import main
-from evsteer.predict.render import input_rgb, wheel
+from evsteer.predict.render import FRAME_SIZE, input_rgb, wheel
 from evsteer.predict.video import GIF_NOTE
 from evsteer.tables.spec import compose_job
 from evsteer.training.record import RECORD_KEY
@@ -83,11 +83,13 @@ def test_the_test_split_replays_the_runs_test_windows_and_predictions(trained, t
 
 
 def test_every_window_gets_its_split_and_the_checkpoint_alone_replays_it(trained, tmp_path):
-    assert predict(trained, tmp_path, "--no-video", source=str(trained.checkpoint)) == 0
+    assert predict(trained, tmp_path, "--no-video", "--still", "3", source=str(trained.checkpoint)) == 0
     rows = read_csv(tmp_path / "predictions.csv")
     splits = [r["split"] for r in rows]
     assert {"train", "val", "test"} <= set(splits) and splits.count("test") == len(trained.test_rows)
     assert not (tmp_path / "video.mp4").exists() and (tmp_path / "summary.png").is_file()
+    still = np.asarray(Image.open(tmp_path / "still.png"))
+    assert still.shape == (FRAME_SIZE[1], FRAME_SIZE[0], 3) and still.std() > 0
 
 
 def test_without_the_ffmpeg_plugin_the_video_is_a_gif(trained, tmp_path, monkeypatch, capsys):

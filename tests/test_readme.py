@@ -31,7 +31,7 @@ HELP = " --help >/dev/null"
 TABLE = "command -v evsteer-reproduce >/dev/null && evsteer-train"  # a table's sweep: its config, composed
 TOOLS = (
     "evsteer-inspect evsteer-calibrate evsteer-card evsteer-synth evsteer-prepare evsteer-probe evsteer-train "
-    "evsteer-reproduce evsteer-table evsteer-clean pytest mlflow ruff"
+    "evsteer-reproduce evsteer-table evsteer-clean evsteer-predict pytest mlflow ruff"
 )
 
 LAUNCHER = " paths.root_dir={tmp} --cfg hydra | grep -q "  # the launcher a sweep of this command would run on
@@ -48,6 +48,7 @@ APPEND = {
     "evsteer-train init=imagenet init.weights_path=/path/resnet50-0676ba61.pth": CFG,
     "evsteer-train preset=smoke": CFG,
     "evsteer-train callbacks.slim_checkpoints.keep_last=true": CFG,
+    "evsteer-train model=resnet18 modality=events": CFG,
     # never against the checkout: the clean commands remove files
     **{f"evsteer-clean{flag}": " paths.root_dir={tmp}" for flag in (" --dry-run", "", " --data")},
     "mlflow ui --backend-store-uri sqlite:///$PWD/mlflow.db": HELP,
@@ -114,6 +115,9 @@ REPLACE = {
     ),
     "evsteer-reproduce all": "command -v evsteer-reproduce",  # the tables one by one: each has its line above
     "evsteer-table table1 [--sweep ID] [--force]": "evsteer-table" + HELP,
+    'pip install -e ".[video]"': '.venv/bin/python -c "import imageio, imageio_ffmpeg"',  # installed with dev
+    # the replay itself runs in tests/test_predict.py, on a run trained there
+    "evsteer-predict RUN_ID data/synthetic/default/rec1490100000.hdf5 --still 70": "evsteer-predict" + HELP,
     'pip install "evsteer[davis]"': '.venv/bin/python -c "import aedat"',  # installed with dev, as the README says
     # a wheel built offline, not installed (tests/test_install.py installs one into a fresh environment)
     "pip wheel . --no-deps -w dist && pip install dist/evsteer-*.whl": "pip wheel . --no-deps --no-build-isolation "

@@ -4,6 +4,7 @@ preparation, and write a CSV, a video and a summary figure.
 evsteer-predict 7e9cb8a54c7847da9c0f6bb844941d97 data/synthetic/default/day_sun/rec0.hdf5
 evsteer-predict outputs/train/2026-12-23/14-04-31/checkpoints/best-epoch005.ckpt REC.hdf5 --split test
 evsteer-predict RUN_ID REC.hdf5 --frame-step 2 --log-artifacts     # also logged under the run, predict/<stem>/
+evsteer-predict RUN_ID REC.hdf5 --no-video --still 30               # the CSV, the summary and one frame at 30 s
 
 The recording is prepared as the run prepared its own (the same cache file where the run made one), its inputs
 scaled as fitted on the run's training windows and its predictions mapped back to degrees by the run's label
@@ -11,7 +12,8 @@ normalisation. The CSV has one row per window with an input and a label: time_s,
 end, as in the run's test_predictions.csv), truth_deg, prediction_deg, speed_kmh and split (train, val, test
 under the run's protocol; none for a window of a test or validation sequence that the run's guard or evaluation
 filter leaves out). The video (MP4, or a GIF without the video extra) shows every --frame-step-th window at real
-time: the APS frame, the model's input, wheels at the true and the predicted angle and the trace beneath.
+time: the APS frame, the model's input, wheels at the true and the predicted angle and the trace beneath;
+summary.png the whole trace, the error histogram and truth against prediction, with the RMSE and EVA.
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ from evsteer.errors import UserError, one_line
 from evsteer.metrics import steering_metrics
 from evsteer.paths import PROJECT_ROOT
 from evsteer.predict.infer import SPLIT_NAMES, replay
-from evsteer.predict.outputs import write_csv, write_summary, write_video
+from evsteer.predict.outputs import write_csv, write_still, write_summary, write_video
 from evsteer.predict.source import SourceError, checkpoint_file, is_run_id, run_checkpoint
 from evsteer.tables.spec import compose_train
 from evsteer.training.record import RunRecord, load_checkpoint
@@ -47,6 +49,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--split", choices=SPLIT_NAMES[:3], help="only the windows of this split of the run")
     parser.add_argument("--frame-step", type=int, default=1, help="video of every N-th window (default 1: all)")
     parser.add_argument("--no-video", action="store_true", help="the CSV and the summary only")
+    parser.add_argument("--still", type=float, metavar="SECONDS", help="also the video frame at this time: still.png")
     parser.add_argument("--cache-dir", type=Path, help="where the recording's cache goes (default: the run's)")
     parser.add_argument(
         "--rotate180",
@@ -89,6 +92,8 @@ def predict(args: argparse.Namespace, tracking_uri: str, download_dir: Path) -> 
         video, frames, fps = write_video(result, out / "video", args.frame_step)
         written.append(video)
         lines.append(f"video: {frames} frames, drawn and encoded at {fps:.0f} frames/s")
+    if args.still is not None:
+        written.append(write_still(result, out / "still.png", args.still))
     written.append(write_summary(result, out / "summary.png", title(record, args.recording)))
     metrics = steering_metrics(result.samples.labels_deg, result.prediction_deg)
     lines.insert(0, f"{len(result.samples)} windows: RMSE {metrics['rmse_deg']:.2f} deg, EVA {metrics['eva']:.3f}")

@@ -1,4 +1,5 @@
-"""What ``evsteer-predict`` writes for a replay: the CSV of every window, the video and the summary figure."""
+"""What ``evsteer-predict`` writes for a replay: the CSV of every window, the video, a still of it and the summary
+figure."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
+from PIL import Image
 from tqdm import tqdm
 
 from evsteer.data.ddd17 import Recording
@@ -56,13 +58,29 @@ def aps_frames(recording: Path, rotate180: bool, t_query: np.ndarray) -> Iterato
             begin, read_from = end, int(span[-1])
 
 
+def renderer(replay: Replay) -> FrameRenderer:
+    """The frame renderer of the replay's windows."""
+    samples = replay.samples
+    return FrameRenderer(replay.time_s, samples.labels_deg, replay.prediction_deg, replay.representation.name)
+
+
+def write_still(replay: Replay, path: Path, seconds: float) -> Path:
+    """The video frame of the window nearest ``seconds`` (``time_s``) as a PNG."""
+    i = int(np.argmin(np.abs(replay.time_s - seconds)))
+    samples = replay.samples
+    aps = next(aps_frames(replay.recording, replay.rotate180, samples.t_us[i : i + 1]))
+    frame = renderer(replay).frame(i, aps, samples.inputs([i])[0], float(samples.speed_kmh[i]))
+    Image.fromarray(frame).save(path)
+    return path
+
+
 def write_video(replay: Replay, stem: Path, frame_step: int = 1) -> tuple[Path, int, float]:
     """The video of every ``frame_step``-th window at real time; returns its path, its frame count and the frames
     drawn and encoded per second."""
     samples = replay.samples
     shown = np.arange(0, len(samples), frame_step)
     window_s = replay.representation.window_us / 1e6
-    renderer = FrameRenderer(replay.time_s, samples.labels_deg, replay.prediction_deg, replay.representation.name)
+    draw = renderer(replay)
     aps = aps_frames(replay.recording, replay.rotate180, samples.t_us[shown])
     started = time.perf_counter()
     with VideoWriter(stem, fps=1.0 / (window_s * frame_step)) as video:
@@ -70,7 +88,7 @@ def write_video(replay: Replay, stem: Path, frame_step: int = 1) -> tuple[Path, 
             rows = shown[batch : batch + INPUT_BATCH]
             inputs = samples.inputs(rows)
             for i, x in zip(rows, inputs):
-                video.append(renderer.frame(int(i), next(aps), x, float(samples.speed_kmh[i])))
+                video.append(draw.frame(int(i), next(aps), x, float(samples.speed_kmh[i])))
     elapsed = time.perf_counter() - started
     return video.path, video.frames, video.frames / max(elapsed, 1e-9)
 

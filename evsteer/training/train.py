@@ -356,6 +356,9 @@ def _train(cfg: DictConfig, stop: StopOnSignals) -> dict[str, float]:
             raise killed from exc  # Lightning's SIGTERMException exits 0
         raise
     client.set_terminated(run_id, "FINISHED")
+    log.info(
+        "%s: finished, MLflow run %s (evsteer-predict %s RECORDING replays it)", tracking.run_name(tags), run_id, run_id
+    )
     return final
 
 
