@@ -32,6 +32,7 @@ class Trained:
     checkpoint: Path
     recording: Path
     test_rows: list[dict]  # the run's test_predictions.csv rows of ``recording``
+    n_val: int  # the run's validation samples (all of them from ``recording``, the smoke dataset's only one)
 
 
 def read_csv(path: Path) -> list[dict]:
@@ -51,7 +52,8 @@ def trained(tmp_path_factory) -> Trained:
     predictions = read_csv(Path(client.download_artifacts(run.info.run_id, "test_predictions.csv", str(root))))
     (recording,) = sorted((root / "data" / "synthetic" / "smoke").glob("*.hdf5"))
     rows = [r for r in predictions if r["recording"] == recording.name]
-    return Trained(root, uri, run.info.run_id, Path(run.data.tags["best_checkpoint"]), recording, rows)
+    n_val = int(run.data.params["prepared.n_val"])
+    return Trained(root, uri, run.info.run_id, Path(run.data.tags["best_checkpoint"]), recording, rows, n_val)
 
 
 def predict(trained: Trained, out: Path, *extra: str, source: str | None = None) -> int:
@@ -87,6 +89,7 @@ def test_every_window_gets_its_split_and_the_checkpoint_alone_replays_it(trained
     rows = read_csv(tmp_path / "predictions.csv")
     splits = [r["split"] for r in rows]
     assert {"train", "val", "test"} <= set(splits) and splits.count("test") == len(trained.test_rows)
+    assert splits.count("val") == trained.n_val
     assert not (tmp_path / "video.mp4").exists() and (tmp_path / "summary.png").is_file()
     still = np.asarray(Image.open(tmp_path / "still.png"))
     assert still.shape == (FRAME_SIZE[1], FRAME_SIZE[0], 3) and still.std() > 0

@@ -117,7 +117,7 @@ REPLACE = {
     "evsteer-table table1 [--sweep ID] [--force]": "evsteer-table" + HELP,
     'pip install -e ".[video]"': '.venv/bin/python -c "import imageio, imageio_ffmpeg"',  # installed with dev
     # the replay itself runs in tests/test_predict.py, on a run trained there
-    "evsteer-predict RUN_ID data/synthetic/default/rec1490100000.hdf5 --still 70": "evsteer-predict" + HELP,
+    "evsteer-predict RUN_ID data/synthetic/default/rec1490100000.hdf5 --still 50": "evsteer-predict" + HELP,
     'pip install "evsteer[davis]"': '.venv/bin/python -c "import aedat"',  # installed with dev, as the README says
     # a wheel built offline, not installed (tests/test_install.py installs one into a fresh environment)
     "pip wheel . --no-deps -w dist && pip install dist/evsteer-*.whl": "pip wheel . --no-deps --no-build-isolation "
