@@ -83,12 +83,15 @@ def write_video(replay: Replay, stem: Path, frame_step: int = 1) -> tuple[Path, 
     draw = renderer(replay)
     aps = aps_frames(replay.recording, replay.rotate180, samples.t_us[shown])
     started = time.perf_counter()
-    with VideoWriter(stem, fps=1.0 / (window_s * frame_step)) as video:
-        for batch in tqdm(range(0, len(shown), INPUT_BATCH), desc="video", unit=f"{INPUT_BATCH} frames"):
+    with (
+        VideoWriter(stem, fps=1.0 / (window_s * frame_step)) as video,
+        tqdm(total=len(shown), desc="video", unit="frame") as bar,
+    ):
+        for batch in range(0, len(shown), INPUT_BATCH):
             rows = shown[batch : batch + INPUT_BATCH]
-            inputs = samples.inputs(rows)
-            for i, x in zip(rows, inputs):
+            for i, x in zip(rows, samples.inputs(rows)):
                 video.append(draw.frame(int(i), next(aps), x, float(samples.speed_kmh[i])))
+            bar.update(len(rows))
     elapsed = time.perf_counter() - started
     return video.path, video.frames, video.frames / max(elapsed, 1e-9)
 
