@@ -31,7 +31,7 @@ HELP = " --help >/dev/null"
 TABLE = "command -v evsteer-reproduce >/dev/null && evsteer-train"  # a table's sweep: its config, composed
 TOOLS = (
     "evsteer-inspect evsteer-calibrate evsteer-card evsteer-synth evsteer-prepare evsteer-probe evsteer-train "
-    "evsteer-reproduce evsteer-table evsteer-clean pytest mlflow ruff"
+    "evsteer-reproduce evsteer-table evsteer-clean evsteer-predict pytest mlflow ruff"
 )
 
 LAUNCHER = " paths.root_dir={tmp} --cfg hydra | grep -q "  # the launcher a sweep of this command would run on
@@ -55,6 +55,7 @@ APPEND = {
     "evsteer-train callbacks.slim_checkpoints.keep_last=true": CFG,
     "evsteer-train dataset=ddd20 dataset.root=/path/to/ddd20 preparation=ddd20 subset=all model=resnet18": CFG,
     "evsteer-train preset=smoke preparation=ddd20": CFG,
+    "evsteer-train model=resnet18 modality=events": CFG,
     # never against the checkout: the clean commands remove files
     **{f"evsteer-clean{flag}": " paths.root_dir={tmp}" for flag in (" --dry-run", "", " --data")},
     "mlflow ui --backend-store-uri sqlite:///$PWD/mlflow.db": HELP,
@@ -126,6 +127,9 @@ REPLACE = {
     ),
     "evsteer-reproduce all": "command -v evsteer-reproduce",  # the tables one by one: each has its line above
     "evsteer-table table1 [--sweep ID] [--force]": "evsteer-table" + HELP,
+    'pip install -e ".[video]"': '.venv/bin/python -c "import imageio, imageio_ffmpeg"',  # installed with dev
+    # the replay itself runs in tests/test_predict.py, on a run trained there
+    "evsteer-predict RUN_ID data/synthetic/default/rec1490100000.hdf5 --still 50": "evsteer-predict" + HELP,
     'pip install "evsteer[davis]"': '.venv/bin/python -c "import aedat"',  # installed with dev, as the README says
     # a wheel built offline, not installed (tests/test_install.py installs one into a fresh environment)
     "pip wheel . --no-deps -w dist && pip install dist/evsteer-*.whl": "pip wheel . --no-deps --no-build-isolation "

@@ -71,7 +71,7 @@ def assemble(
     cuts_s = [(0.0, 0.0)] * len(caches) if cuts_s is None else list(cuts_s)
     columns = defaultdict(list)
     input_rows, first_window = [], []
-    sequence_base = 0
+    sequence_base, sequence_bases = 0, []
     for r, path in enumerate(caches):
         with h5py.File(path, "r") as f:
             t_start, t_end = f["t_start_us"][:], f["t_end_us"][:]
@@ -94,6 +94,7 @@ def assemble(
         columns["is_train"].append(local_seq % 2 == 0)
         columns["val_part"].append(val_part)
         columns["usable"].append(usable)
+        sequence_bases.append(sequence_base)
         sequence_base += 2 * (int(local_seq.max()) // 2 + 1)  # ids stay unique across recordings, even = train
     c = {k: np.concatenate(v) for k, v in columns.items()}
     rng = np.random.default_rng(protocol.seed)
@@ -151,8 +152,13 @@ def assemble(
         "cache_version": CACHE_VERSION,
         "label_stats": normalizer.as_dict(),
         **fitted.fit_record(),
+        "fitted_representation": {
+            "_target_": f"{type(fitted).__module__}.{type(fitted).__qualname__}",
+            **asdict(fitted),
+        },
         "n_samples": {k: int(len(v)) for k, v in selected.items()},
         "n_sequences": {k: int(len(np.unique(c["sequence"][v]))) for k, v in selected.items()},
         "val_sequences": val_sequences.tolist(),
+        "sequence_base": sequence_bases,  # recording r's sequence ids are its own plus sequence_base[r]
     }
     return PreparedData(splits, normalizer, (representation.channels, *spec.output_size), info)

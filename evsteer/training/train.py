@@ -46,6 +46,7 @@ from evsteer.training import search, tracking
 from evsteer.training.claims import claim_cell
 from evsteer.training.datamodule import SteeringDataModule
 from evsteer.training.module import NonFiniteMetricsError, SteeringRegressor
+from evsteer.training.record import run_record
 from evsteer.training.signals import Killed, StopOnSignals
 
 log = logging.getLogger(__name__)
@@ -383,6 +384,7 @@ def _train(cfg: DictConfig, stop: StopOnSignals) -> dict[str, float]:
     if not trainer.is_global_zero:
         return fit_only(trainer, module, datamodule, cfg.ckpt_path, stop)
     client, run_id = logger.experiment, logger.run_id
+    module.run_record = run_record(cfg, data.info, run_id)
     try:
         log_inputs(logger, cfg, data, output_dir)
         if metric is not None:
@@ -399,6 +401,9 @@ def _train(cfg: DictConfig, stop: StopOnSignals) -> dict[str, float]:
             raise killed from exc  # Lightning's SIGTERMException exits 0
         raise
     client.set_terminated(run_id, "FINISHED")
+    log.info(
+        "%s: finished, MLflow run %s (evsteer-predict %s RECORDING replays it)", tracking.run_name(tags), run_id, run_id
+    )
     return final
 
 
