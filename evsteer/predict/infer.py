@@ -122,7 +122,7 @@ def replay(
         raise PreparationError(f"{recording}: no such recording")
     prep = record.config["preparation"]
     representation = fitted_representation(record)
-    spec = recording_spec(prep, representation.cache_kind, representation.window_us)
+    spec = recording_spec(prep, representation)
     rules = protocol(prep)
     if only_split in ("val", "test") and rules.eval_filter.small_angle_keep < 1.0:
         raise PreparationError(

@@ -299,6 +299,8 @@ def fit_and_test(
     trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.ckpt_path)
     leave_process_group()
     stop.check()
+    if trainer.checkpoint_callback is not None and trainer.checkpoint_callback.best_model_path:
+        client.set_tag(run_id, "best_checkpoint", trainer.checkpoint_callback.best_model_path)  # evsteer-predict
     client.update_run(run_id, status="RUNNING")  # fit's teardown marked the run finished; the test is to come
     evaluator, best = evaluation_after_fit(cfg, trainer, datamodule, trainer_kwargs)
     evaluator.test(module, datamodule=datamodule, ckpt_path=best)
