@@ -66,6 +66,12 @@ class DiffSchema(GrayscaleSchema):
 
 
 @dataclass
+class FusionSchema(ModalitySchema):
+    events: Any = MISSING  # a modality node of its own (conf/modality/), checked by its own schema
+    frames: Any = MISSING
+
+
+@dataclass
 class CropSchema:
     top: int = bounded(ge=0)
     left: int = bounded(ge=0)
@@ -174,6 +180,7 @@ SCHEMAS = {
     "modality/events": EventsSchema,
     "modality/grayscale": GrayscaleSchema,
     "modality/diff": DiffSchema,
+    "modality/fusion": FusionSchema,
     "preparation": PreparationSchema,
     "model": ModelSchema,
     "init": InitSchema,

@@ -129,12 +129,13 @@ def prepare_recording(
             f["speed_kmh"] = kmh.astype(np.float32)
             f["label_valid"] = valid
             representation.write_cache(rec, f, grid, spec, timing)
-            if not _any_nonzero(f[representation.stored]):
-                blank = BLANK_INPUT.get(spec.source, f"its {spec.source} are all zero")
-                raise RecordingError(
-                    f"{path}: the {representation.name} input of all {grid.n} windows is zero ({blank}), so "
-                    f"there is nothing to learn from: check the recording, or leave it out of the manifest"
-                )
+            for part in representation.parts():
+                if not _any_nonzero(f[part.stored]):
+                    blank = BLANK_INPUT.get(part.cache_kind, f"its {part.cache_kind} are all zero")
+                    raise RecordingError(
+                        f"{path}: the {part.name} input of all {grid.n} windows is zero ({blank}), so "
+                        f"there is nothing to learn from: check the recording, or leave it out of the manifest"
+                    )
             f.attrs[INTEGRITY_ATTR] = index_digest(f)
     timing["total"] = time.perf_counter() - start_time
     timing["recording_s"] = grid.n * spec.window_us / 1e6

@@ -28,8 +28,8 @@ def assemble(
     for r, path in enumerate(caches):
         with h5py.File(path, "r") as f:
             t_start, t_end = f["t_start_us"][:], f["t_end_us"][:]
-            rows = representation.input_rows(f)
-            has_input = (rows >= 0).all(axis=1)
+            rows = tuple(part.input_rows(f) for part in representation.parts())
+            has_input = np.logical_and.reduce([(r >= 0).all(axis=1) for r in rows])
             if not has_input.any():
                 raise PreparationError(f"{f.attrs['recording']}: no window has the {representation.name} input")
             input_rows.append(rows)

@@ -12,6 +12,7 @@ import hdf5plugin  # noqa: F401  registers the Blosc filter that the caches are 
 import numpy as np
 
 from evsteer.data.representations import Representation
+from evsteer.data.representations.base import stacked_inputs
 from evsteer.data.settings import PreparationError
 from evsteer.data.split import LabelNormalizer
 
@@ -19,15 +20,20 @@ CHUNK_CACHE_BYTES = 128 << 20  # decoded chunks kept per process by the sample r
 
 
 class InputStore:
-    """Reads the inputs of (recording, window) pairs: the cached rows each window needs (``rows``, as the
-    representation's ``input_rows`` gave them), scaled by the fitted representation.
+    """Reads the inputs of (recording, window) pairs: for each part of the representation (``parts``; one for most),
+    the rows of its stored dataset that each window needs (``rows[recording][part]``, as the part's ``input_rows``
+    gave them), scaled by the fitted part, channels stacked in part order.
 
     Files are opened lazily and whole chunks are decoded and kept (LRU, per process); the open files and chunks are
     dropped when pickled, so the store can travel to DataLoader worker processes.
     """
 
     def __init__(
-        self, files: list[Path], representation: Representation, rows: list[np.ndarray], first_window: np.ndarray
+        self,
+        files: list[Path],
+        representation: Representation,
+        rows: list[tuple[np.ndarray, ...]],
+        first_window: np.ndarray,
     ) -> None:
         self.files = [str(f) for f in files]
         self.representation = representation
@@ -51,18 +57,18 @@ class InputStore:
         self.__dict__.update(state)
         self._forget()
 
-    def _dataset(self, recording: int) -> h5py.Dataset:
+    def _dataset(self, recording: int, name: str) -> h5py.Dataset:
         if self._pid != os.getpid():  # a forked worker: HDF5 handles must not be shared across processes
             self._forget()
         if recording not in self._open:
             self._open[recording] = h5py.File(self.files[recording], "r")
-        return self._open[recording][self.representation.stored]
+        return self._open[recording][name]
 
-    def _chunk(self, recording: int, chunk: int) -> np.ndarray:
-        key = (recording, chunk)
+    def _chunk(self, recording: int, name: str, chunk: int) -> np.ndarray:
+        key = (recording, name, chunk)
         block = self._chunks.get(key)
         if block is None:
-            ds = self._dataset(recording)
+            ds = self._dataset(recording, name)
             rows = ds.chunks[0]
             block = ds[chunk * rows : (chunk + 1) * rows]
             self._chunks[key] = block
@@ -74,31 +80,37 @@ class InputStore:
             self._chunks.move_to_end(key)
         return block
 
-    def _read(self, recording: np.ndarray, rows: np.ndarray) -> np.ndarray:
-        """Stored rows of each recording, in the order asked."""
-        ds = self._dataset(int(recording[0]) if len(recording) else 0)
+    def _read(self, name: str, recording: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        """Rows of the stored dataset ``name`` of each recording, in the order asked."""
+        ds = self._dataset(int(recording[0]) if len(recording) else 0, name)
         out = np.empty((len(rows),) + ds.shape[1:], ds.dtype)
         for r in np.unique(recording):
             at = np.flatnonzero(recording == r)
-            chunk_rows = self._dataset(int(r)).chunks[0]
+            chunk_rows = self._dataset(int(r), name).chunks[0]
             chunk_of = rows[at] // chunk_rows
             for c in np.unique(chunk_of):
-                block = self._chunk(int(r), int(c))
+                block = self._chunk(int(r), name, int(c))
                 pick = at[chunk_of == c]
                 out[pick] = block[rows[pick] - c * chunk_rows]
         return out
+
+    def _stored(self, part: int, name: str, recording: np.ndarray, window: np.ndarray) -> np.ndarray:
+        """(k, n, ...): the k stored rows of part ``part`` (dataset ``name``) that each (recording, window) reads."""
+        k = self.rows[0][part].shape[1]
+        rows = np.empty((len(window), k), np.intp)
+        for r in np.unique(recording):
+            at = recording == r
+            rows[at] = self.rows[r][part][window[at]]
+        stored = self._read(name, np.tile(recording, k), rows.T.ravel())
+        return stored.reshape(k, len(window), *stored.shape[1:])
 
     def inputs(self, recording: np.ndarray, window: np.ndarray) -> np.ndarray:
         """float32 (n, C, H, W) in [0, 1] for each (recording, window)."""
         recording = np.asarray(recording, np.intp)
         window = np.asarray(window, np.intp)
-        k = self.rows[0].shape[1]
-        rows = np.empty((len(window), k), np.intp)
-        for r in np.unique(recording):
-            at = recording == r
-            rows[at] = self.rows[r][window[at]]
-        stored = self._read(np.tile(recording, k), rows.T.ravel())
-        return self.representation.scale(stored.reshape(k, len(window), *stored.shape[1:]))
+        parts = self.representation.parts()
+        stored = [self._stored(i, part.stored, recording, window) for i, part in enumerate(parts)]
+        return stacked_inputs(parts, stored)
 
 
 @dataclass(repr=False)

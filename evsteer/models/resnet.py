@@ -80,6 +80,29 @@ def adapt_first_conv(weight: torch.Tensor, in_channels: int) -> torch.Tensor:
     return weight.mean(dim=1, keepdim=True).repeat(1, in_channels, 1, 1)
 
 
+def resnet_trunk(
+    arch: str, in_channels: int, imagenet_state: dict[str, torch.Tensor] | None, zero_init_residual: bool
+) -> tuple[nn.Module, int]:
+    """A torchvision ResNet's convolutional layers and global average pooling for ``in_channels`` inputs, ImageNet
+    weights loaded (footnote 3) if given; with the width of its pooled features."""
+    if arch not in ARCHS:
+        raise ValueError(f"unknown ResNet '{arch}' (choose from {', '.join(ARCHS)})")
+    net = getattr(torchvision.models, arch)(weights=None, zero_init_residual=zero_init_residual)
+    width = net.fc.in_features
+    net.conv1 = nn.Conv2d(in_channels, 64, kernel_size=7, stride=2, padding=3, bias=False)
+    net.fc = nn.Identity()
+    if imagenet_state is not None:
+        state = {k: v for k, v in imagenet_state.items() if not k.startswith("fc.")}
+        state["conv1.weight"] = adapt_first_conv(state["conv1.weight"], in_channels)
+        net.load_state_dict(state, strict=True)
+    return net, width
+
+
+def steering_head(width: int, hidden: int) -> nn.Sequential:
+    """The paper's regression head: FC ``hidden`` -> ReLU -> FC 1."""
+    return nn.Sequential(nn.Linear(width, hidden), nn.ReLU(inplace=True), nn.Linear(hidden, 1))
+
+
 class SteeringResNet(nn.Module):
     """A torchvision ResNet trunk with the paper's regression head; returns one angle per sample, shape (n,)."""
 
@@ -92,19 +115,8 @@ class SteeringResNet(nn.Module):
         zero_init_residual: bool = False,
     ) -> None:
         super().__init__()
-        if arch not in ARCHS:
-            raise ValueError(f"unknown ResNet '{arch}' (choose from {', '.join(ARCHS)})")
-        in_channels = input_shape[0]
-        net = getattr(torchvision.models, arch)(weights=None, zero_init_residual=zero_init_residual)
-        width = net.fc.in_features
-        net.conv1 = nn.Conv2d(in_channels, 64, kernel_size=7, stride=2, padding=3, bias=False)
-        net.fc = nn.Identity()
-        if imagenet_state is not None:
-            state = {k: v for k, v in imagenet_state.items() if not k.startswith("fc.")}
-            state["conv1.weight"] = adapt_first_conv(state["conv1.weight"], in_channels)
-            net.load_state_dict(state, strict=True)
-        self.features = net
-        self.head = nn.Sequential(nn.Linear(width, hidden), nn.ReLU(inplace=True), nn.Linear(hidden, 1))
+        self.features, width = resnet_trunk(arch, input_shape[0], imagenet_state, zero_init_residual)
+        self.head = steering_head(width, hidden)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.head(self.features(x)).squeeze(-1)

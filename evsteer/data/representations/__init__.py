@@ -5,7 +5,8 @@
 
 from evsteer.data.representations.base import Representation
 from evsteer.data.representations.event_counts import EventCounts
+from evsteer.data.representations.fusion import Fusion
 from evsteer.data.representations.grayscale import Grayscale
 from evsteer.data.representations.grayscale_diff import GrayscaleDiff
 
-__all__ = ["EventCounts", "Grayscale", "GrayscaleDiff", "Representation"]
+__all__ = ["EventCounts", "Fusion", "Grayscale", "GrayscaleDiff", "Representation"]

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import MutableMapping
+from collections.abc import MutableMapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, ClassVar
@@ -67,3 +67,15 @@ class Representation(ABC):
     def fit_record(self) -> dict:
         """What ``fitted`` learned, for the record of the prepared data."""
         return {}
+
+    def parts(self) -> tuple[Representation, ...]:
+        """The representations of one ``stored`` dataset each whose scaled channels, stacked in this order, make
+        this one's input: itself, unless it is a composite of several (``Fusion``). Preparation reads each part's
+        ``stored`` rows (as its ``input_rows`` lists them) and scales them with the part's ``scale``."""
+        return (self,)
+
+
+def stacked_inputs(parts: Sequence[Representation], stored: Sequence[np.ndarray]) -> np.ndarray:
+    """float32 (n, channels, H, W): each part's ``scale`` of its own stored rows, channels stacked in part order."""
+    inputs = [part.scale(rows) for part, rows in zip(parts, stored, strict=True)]
+    return inputs[0] if len(inputs) == 1 else np.concatenate(inputs, axis=1)
