@@ -48,6 +48,9 @@ APPEND = {
     "evsteer-train init=imagenet init.weights_path=/path/resnet50-0676ba61.pth": CFG,
     "evsteer-train preset=smoke": CFG,
     "evsteer-train callbacks.slim_checkpoints.keep_last=true": CFG,
+    "evsteer-train model=resnet18 modality=fusion subset=night": CFG,
+    "evsteer-train model=resnet18_late_fusion modality=fusion": CFG,
+    "evsteer-train model=resnet18 modality=fusion modality@modality.events=events modality.window_ms=25": CFG,
     # never against the checkout: the clean commands remove files
     **{f"evsteer-clean{flag}": " paths.root_dir={tmp}" for flag in (" --dry-run", "", " --data")},
     "mlflow ui --backend-store-uri sqlite:///$PWD/mlflow.db": HELP,
@@ -77,6 +80,7 @@ REPLACE = {
     "evsteer-reproduce table1": f"{TABLE} table=table1{CFG}",
     "evsteer-reproduce table3 seeds=3": f"{TABLE} table=table3 seed=2{CFG}",
     "evsteer-reproduce learning_curve seeds=3": f"{TABLE} table=learning_curve seed=2{CFG}",
+    "evsteer-reproduce fusion seeds=3": f"{TABLE} table=fusion seed=2{CFG}",
     "evsteer-reproduce table2 dataset=ddd17 preset=paper preparation=paper hydra/launcher=submitit_slurm": f"{TABLE} "
     f"table=table2 dataset=ddd17 preset=paper preparation=paper hydra/launcher=submitit_slurm{CFG}",
     # Scaling out: each launcher's config is composed (--cfg hydra names its class; -m cannot be combined with --cfg)
