@@ -29,7 +29,7 @@ def assemble(
         with h5py.File(path, "r") as f:
             t_start, t_end = f["t_start_us"][:], f["t_end_us"][:]
             rows = tuple(part.input_rows(f) for part in representation.parts())
-            has_input = np.logical_and.reduce([(r >= 0).all(axis=1) for r in rows])
+            has_input = np.logical_and.reduce([(part_rows >= 0).all(axis=1) for part_rows in rows])
             if not has_input.any():
                 raise PreparationError(f"{f.attrs['recording']}: no window has the {representation.name} input")
             input_rows.append(rows)
