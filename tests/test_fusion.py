@@ -14,9 +14,11 @@ import torch
 import torchvision
 from hydra import compose, initialize_config_dir
 from mlflow.tracking import MlflowClient
-from prepare_helpers import compose_cfg, prepare_config, write_dataset
+from prepare_helpers import compose_cfg, prepare_config, write_dataset, write_drive
 
 from evsteer.cli.reproduce import sweep_needs
+from evsteer.data.ddd17 import RecordingError
+from evsteer.data.manifest import ManifestEntry, write_manifest
 from evsteer.data.prepare import component
 from evsteer.data.representations import EventCounts, Fusion, Grayscale, GrayscaleDiff
 from evsteer.data.settings import PreparationError
@@ -248,3 +250,11 @@ def test_reproduce_fusion_on_smoke_writes_the_study(tmp_path, drives):
     rows = list(csv.DictReader(open(tmp_path / "results" / "fusion.csv")))
     assert {r["column"] for r in rows} == {"fusion_grayscale", "fusion_events", "fusion_early", "fusion_late"}
     assert all(r["status"] == "ok" and r["n_seeds"] == "1" for r in rows)
+
+
+def test_a_recording_whose_event_part_is_blank_is_refused_under_fusion(tmp_path):
+    """Frames alone do not make a fused input: each part is checked for an input that is not all zero."""
+    silent = write_drive(tmp_path / "silent.hdf5", seconds=7.0, rate_hz=0)
+    manifest = write_manifest(tmp_path / "manifest.csv", [ManifestEntry(silent, "day")])
+    with pytest.raises(RecordingError, match="the events input of all .* windows is zero .no polarity events"):
+        prepare_config(compose_cfg(manifest, tmp_path / "cache", "modality=fusion", SMALL))
