@@ -20,9 +20,9 @@ modality:
 
 hydra:
   sweeper:
-    params:
-      +arm: fusion_grayscale,fusion_events,fusion_early,fusion_late
+    params:  # seed first: the sweep trains every column of one seed before the next seed
       seed: 0
+      +arm: fusion_grayscale,fusion_events,fusion_early,fusion_late
 
 table:
   name: fusion
