@@ -87,6 +87,12 @@ class DiffSchema(GrayscaleSchema):
 
 
 @dataclass
+class FusionSchema(ModalitySchema):
+    events: Any = MISSING  # a modality node of its own (conf/modality/), checked by its own schema
+    frames: Any = MISSING
+
+
+@dataclass
 class CropSchema:
     top: int = bounded(ge=0)
     left: int = bounded(ge=0)
@@ -200,6 +206,7 @@ SCHEMAS = {
     "modality/diff": DiffSchema,
     "modality/voxel": VoxelSchema,
     "modality/time_surface": TimeSurfaceSchema,
+    "modality/fusion": FusionSchema,
     "preparation": PreparationSchema,
     "model": ModelSchema,
     "init": InitSchema,

@@ -4,6 +4,8 @@ alone, the video has frames that show something, and every way to get it wrong e
 from __future__ import annotations
 
 import csv
+import dataclasses
+import json
 import math
 import sys
 from dataclasses import dataclass
@@ -13,10 +15,12 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 import torch
+from hydra.utils import instantiate
 from mlflow.tracking import MlflowClient
 from PIL import Image, ImageDraw
 
 from evsteer.cli.predict import main
+from evsteer.data.representations.base import representation_node
 from evsteer.predict.render import FRAME_SIZE, input_rgb, wheel
 from evsteer.predict.video import GIF_NOTE
 from evsteer.tables.spec import compose_job
@@ -178,3 +182,15 @@ def test_event_inputs_show_on_red_and_off_blue():
     assert rgb.shape == (4, 4, 3) and rgb.dtype == np.uint8
     assert rgb[0, 0, 0] > rgb[0, 0, 2] and rgb[1, 1, 2] > rgb[1, 1, 0] and not rgb[2, 2].any()
     assert input_rgb(np.full((1, 3, 3), 0.5, np.float32))[..., 0].tolist() == [[127] * 3] * 3
+
+
+def test_a_fitted_fusion_is_recorded_so_that_it_is_built_again_with_its_parts_and_clip():
+    """The prepared data's ``fitted_representation`` (JSON, as a run logs it) builds the fitted composite again:
+    its event part with the clip fitted on the run's training windows, its frame part, their shared window."""
+    cfg = compose_job(["modality=fusion", "modality@modality.events=voxel", "paths.root_dir=/tmp/h"])
+    built = instantiate(cfg.modality)
+    fitted = dataclasses.replace(built, events=dataclasses.replace(built.events, clip=(2.5,)))
+    again = instantiate(json.loads(json.dumps(representation_node(fitted))), _convert_="all")
+    assert again.events.clip == [2.5] and again.frames == fitted.frames and again.channels == fitted.channels == 6
+    stored = [np.full((1, 2, 5, 4, 4), 5.0, np.float16), np.full((1, 2, 4, 4), 65535, np.uint16)]
+    np.testing.assert_array_equal(again.scale(stored), fitted.scale(stored))

@@ -11,6 +11,7 @@ import h5py
 import numpy as np
 
 from evsteer.data.representations import Representation
+from evsteer.data.representations.base import representation_node
 from evsteer.data.samples import InputStore, PreparedData, SampleSet
 from evsteer.data.settings import CACHE_VERSION, PreparationError, Protocol, RecordingSpec
 from evsteer.data.split import (
@@ -75,8 +76,8 @@ def assemble(
     for r, path in enumerate(caches):
         with h5py.File(path, "r") as f:
             t_start, t_end = f["t_start_us"][:], f["t_end_us"][:]
-            rows = representation.input_rows(f)
-            has_input = (rows >= 0).all(axis=1)
+            rows = tuple(part.input_rows(f) for part in representation.parts())
+            has_input = np.logical_and.reduce([(part_rows >= 0).all(axis=1) for part_rows in rows])
             if not has_input.any():
                 raise PreparationError(f"{f.attrs['recording']}: no window has the {representation.name} input")
             input_rows.append(rows)
@@ -152,10 +153,7 @@ def assemble(
         "cache_version": CACHE_VERSION,
         "label_stats": normalizer.as_dict(),
         **fitted.fit_record(),
-        "fitted_representation": {
-            "_target_": f"{type(fitted).__module__}.{type(fitted).__qualname__}",
-            **asdict(fitted),
-        },
+        "fitted_representation": representation_node(fitted),
         "n_samples": {k: int(len(v)) for k, v in selected.items()},
         "n_sequences": {k: int(len(np.unique(c["sequence"][v]))) for k, v in selected.items()},
         "val_sequences": val_sequences.tolist(),

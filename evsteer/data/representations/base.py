@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 from abc import ABC, abstractmethod
-from collections.abc import MutableMapping
+from collections.abc import MutableMapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, ClassVar
@@ -75,3 +76,25 @@ class Representation(ABC):
     def fit_record(self) -> dict:
         """What ``fitted`` learned, for the record of the prepared data."""
         return {}
+
+    def parts(self) -> tuple[Representation, ...]:
+        """The representations of one ``stored`` dataset each whose scaled channels, stacked in this order, make
+        this one's input: itself, unless it is a composite of several (``Fusion``). Preparation reads each part's
+        ``stored`` rows (as its ``input_rows`` lists them) and scales them with the part's ``scale``."""
+        return (self,)
+
+
+def stacked_inputs(parts: Sequence[Representation], stored: Sequence[np.ndarray]) -> np.ndarray:
+    """float32 (n, channels, H, W): each part's ``scale`` of its own stored rows, channels stacked in part order."""
+    inputs = [part.scale(rows) for part, rows in zip(parts, stored, strict=True)]
+    return inputs[0] if len(inputs) == 1 else np.concatenate(inputs, axis=1)
+
+
+def representation_node(representation: Representation) -> dict:
+    """The ``_target_`` node that builds ``representation`` again, its fitted scaling and its parts (``Fusion``)
+    included: what a run records, so that ``evsteer-predict`` scales a recording's inputs as the run did."""
+    node = {"_target_": f"{type(representation).__module__}.{type(representation).__qualname__}"}
+    for field_ in dataclasses.fields(representation):
+        value = getattr(representation, field_.name)
+        node[field_.name] = representation_node(value) if isinstance(value, Representation) else value
+    return node
