@@ -35,7 +35,7 @@ def usable_span(t_start: np.ndarray, t_end: np.ndarray, cut_s: tuple[float, floa
     if not ((t_start >= first) & (t_end <= stop)).any():
         raise PreparationError(
             f"{recording}: cutting {cut_s[0]:g} s at the start and {cut_s[1]:g} s at the end leaves no "
-            f"{(t_end[0] - t_start[0]) / 1e3:g} ms window of its {(t_end[-1] - t_start[0]) / 1e6:.1f} s; "
+            f"whole window of its {(t_end[-1] - t_start[0]) / 1e6:.1f} s; "
             "check cut_start_s and cut_end_s in the manifest"
         )
     return first, stop

@@ -61,9 +61,10 @@ class Representation(ABC):
         """Write this representation's datasets for every window of ``grid`` into the open cache file ``f``,
         streamed ``spec.read_span_us`` at a time; add the seconds spent per stage to ``timing``."""
 
-    @abstractmethod
     def input_rows(self, f: h5py.File) -> np.ndarray:
-        """intp (n_windows, k): the rows of ``stored`` that make each window's input; -1 where one is missing."""
+        """intp (n_windows, k): the rows of ``stored`` that make each window's input; -1 where one is missing.
+        By default one row per window, window k's own (the event representations)."""
+        return np.arange(len(f["t_end_us"]), dtype=np.intp)[:, None]
 
     def fitted(self, caches: list[Path], train_windows: list[np.ndarray]) -> Representation:
         """This representation with its scaling fitted on the training windows of each cache (default: none)."""

@@ -1,13 +1,21 @@
-"""Where an event lands in a representation's output, and the checks every event kernel shares."""
+"""Where an event lands in a representation's output, the checks every event kernel shares, and the loop that
+hands a kernel the events of one chunk of windows at a time."""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import time
+from collections.abc import Iterator, MutableMapping, Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from evsteer.common import SENSOR_HEIGHT, SENSOR_WIDTH
 from evsteer.data.frames import crop
+
+if TYPE_CHECKING:
+    from evsteer.data.cache import WindowGrid
+    from evsteer.data.ddd17 import Recording
+    from evsteer.data.settings import RecordingSpec
 
 
 def _cell_of(n: int, start: int, length: int, cells: int) -> np.ndarray:
@@ -51,3 +59,21 @@ def refuse_bad_event(events: np.ndarray, bad: int, height: int = SENSOR_HEIGHT, 
             f"events outside the {width} x {height} sensor or with polarity other than 0/1 "
             f"(event {bad}: x={x}, y={y}, p={p})"
         )
+
+
+def event_chunks(
+    rec: Recording, grid: WindowGrid, spec: RecordingSpec, timing: MutableMapping[str, float]
+) -> Iterator[tuple[int, int, np.ndarray, np.ndarray]]:
+    """``(first, stop, events, edges)`` for each HDF5 chunk of windows [first, stop) of ``grid``: their events and
+    their ``stop - first + 1`` edges, decoded ``spec.read_span_us`` at a time (the decoding timed in ``timing``), so
+    that a kernel works on small, cache-resident blocks and its writes fill whole chunks."""
+    for start, stop in spec.spans(grid):
+        t0 = time.perf_counter()
+        events = rec.events(int(grid.edge(start)), int(grid.edge(stop)))
+        timing["decode"] += time.perf_counter() - t0
+        timing["events"] += len(events)
+        bounds = window_bounds(events, grid.edge(np.arange(start, stop + 1, dtype=np.int64)))
+        for block in range(start, stop, spec.chunk_windows):
+            end = min(block + spec.chunk_windows, stop)
+            chunk = events[bounds[block - start] : bounds[end - start]]
+            yield block, end, chunk, grid.edge(np.arange(block, end + 1, dtype=np.int64))

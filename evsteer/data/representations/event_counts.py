@@ -152,9 +152,6 @@ class EventCounts(Representation):
                 timing["value_hist"] += t3 - t2
                 timing["write"] += time.perf_counter() - t3
 
-    def input_rows(self, f: h5py.File) -> np.ndarray:
-        return np.arange(len(f["t_end_us"]), dtype=np.intp)[:, None]
-
     def fitted(self, caches: list[Path], train_windows: list[np.ndarray]) -> EventCounts:
         clip = event_clip(caches, train_windows, self.percentile)
         return dataclasses.replace(self, clip=(float(clip[0]), float(clip[1])))

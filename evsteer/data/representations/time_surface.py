@@ -12,7 +12,7 @@ import numpy as np
 from numba import njit
 
 from evsteer.data.representations.base import Representation
-from evsteer.data.representations.cells import pixel_cells, refuse_bad_event, window_bounds
+from evsteer.data.representations.cells import event_chunks, pixel_cells, refuse_bad_event, window_bounds
 from evsteer.data.settings import positive
 
 if TYPE_CHECKING:
@@ -117,31 +117,13 @@ class TimeSurface(Representation):
         surfaces_ds = spec.create_dataset(f, "surfaces", (grid.n, 2, *spec.output_size), STORED_DTYPE)
         latest = no_events(spec.output_size)
         tau_us = float(self.tau_ms) * 1000.0
-        for start, stop in spec.spans(grid):
-            t0 = time.perf_counter()
-            events = rec.events(int(grid.edge(start)), int(grid.edge(stop)))
-            timing["decode"] += time.perf_counter() - t0
-            timing["events"] += len(events)
-            first = window_bounds(events, grid.edge(np.arange(start, stop + 1, dtype=np.int64)))
-            for block in range(start, stop, spec.chunk_windows):  # one HDF5 chunk at a time: small, cache-resident
-                end = min(block + spec.chunk_windows, stop)
-                t1 = time.perf_counter()
-                edges = grid.edge(np.arange(block, end + 1, dtype=np.int64))
-                surfaces = time_surfaces(
-                    events[first[block - start] : first[end - start]],
-                    edges,
-                    tau_us,
-                    spec.crop,
-                    spec.output_size,
-                    latest,
-                )
-                t2 = time.perf_counter()
-                surfaces_ds[block:end] = quantised(surfaces)
-                timing["surface"] += t2 - t1
-                timing["write"] += time.perf_counter() - t2
-
-    def input_rows(self, f: h5py.File) -> np.ndarray:
-        return np.arange(len(f["t_end_us"]), dtype=np.intp)[:, None]
+        for block, end, events, edges in event_chunks(rec, grid, spec, timing):
+            t1 = time.perf_counter()
+            surfaces = time_surfaces(events, edges, tau_us, spec.crop, spec.output_size, latest)
+            t2 = time.perf_counter()
+            surfaces_ds[block:end] = quantised(surfaces)
+            timing["surface"] += t2 - t1
+            timing["write"] += time.perf_counter() - t2
 
     def scale(self, stored: np.ndarray) -> np.ndarray:
         return stored[0].astype(np.float32) / np.float32(FULL_SCALE)

@@ -14,7 +14,7 @@ import numpy as np
 from numba import njit
 
 from evsteer.data.representations.base import Representation
-from evsteer.data.representations.cells import pixel_cells, refuse_bad_event, window_bounds
+from evsteer.data.representations.cells import event_chunks, pixel_cells, refuse_bad_event, window_bounds
 from evsteer.data.settings import PreparationError, one_of, positive
 
 if TYPE_CHECKING:
@@ -196,31 +196,13 @@ class VoxelGrid(Representation):
         self, rec: Recording, f: h5py.File, grid: WindowGrid, spec: RecordingSpec, timing: MutableMapping[str, float]
     ) -> None:
         voxels_ds = spec.create_dataset(f, "voxels", (grid.n, self.channels, *spec.output_size), np.float16)
-        for start, stop in spec.spans(grid):
-            t0 = time.perf_counter()
-            events = rec.events(int(grid.edge(start)), int(grid.edge(stop)))
-            timing["decode"] += time.perf_counter() - t0
-            timing["events"] += len(events)
-            first = window_bounds(events, grid.edge(np.arange(start, stop + 1, dtype=np.int64)))
-            for block in range(start, stop, spec.chunk_windows):  # one HDF5 chunk at a time: small, cache-resident
-                end = min(block + spec.chunk_windows, stop)
-                t1 = time.perf_counter()
-                edges = grid.edge(np.arange(block, end + 1, dtype=np.int64))
-                voxels = voxel_grids(
-                    events[first[block - start] : first[end - start]],
-                    edges,
-                    self.bins,
-                    self.polarity,
-                    spec.crop,
-                    spec.output_size,
-                )
-                t2 = time.perf_counter()
-                voxels_ds[block:end] = as_float16(voxels)
-                timing["voxel"] += t2 - t1
-                timing["write"] += time.perf_counter() - t2
-
-    def input_rows(self, f: h5py.File) -> np.ndarray:
-        return np.arange(len(f["t_end_us"]), dtype=np.intp)[:, None]
+        for block, end, events, edges in event_chunks(rec, grid, spec, timing):
+            t1 = time.perf_counter()
+            voxels = voxel_grids(events, edges, self.bins, self.polarity, spec.crop, spec.output_size)
+            t2 = time.perf_counter()
+            voxels_ds[block:end] = as_float16(voxels)
+            timing["voxel"] += t2 - t1
+            timing["write"] += time.perf_counter() - t2
 
     def fitted(self, caches: list[Path], train_windows: list[np.ndarray]) -> VoxelGrid:
         clip = absolute_percentile(caches, train_windows, self.percentile, self._groups())
