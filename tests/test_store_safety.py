@@ -102,8 +102,9 @@ def test_all_writes_the_tables_that_have_runs_and_refuses_the_others(committed, 
     assert build(other, results, "all") == 2
     out, err = capsys.readouterr()
     refused = err.splitlines()
-    assert len(refused) == 6 and all(line.startswith("evsteer-table: ") for line in refused)
+    assert len(refused) == 7 and all(line.startswith("evsteer-table: ") for line in refused)
     assert {line.split(":")[1].strip() for line in refused} == {
+        "fusion",
         "learning_curve",
         "table1",
         "table2",

@@ -25,6 +25,7 @@ EXPECTED = {
     },
     "table6": {(a, "all") for a in ("bojarski", "cnn_lstm", "resnet18", "resnet50_imagenet", "resnet50_random")},
     "learning_curve": {(k, m) for k in ("2", "4", "6", "8") for m in ("events", "grayscale")},
+    "fusion": {("resnet18", f"fusion_{arm}") for arm in ("grayscale", "events", "early", "late")},
 }
 SUBSETS = {
     "table1": "day_sun",
@@ -34,6 +35,7 @@ SUBSETS = {
     "table5": "night",
     "table6": "all",
     "learning_curve": "day_sun",
+    "fusion": "all",
 }
 
 
@@ -55,7 +57,9 @@ def test_each_table_sweeps_exactly_its_cells(table):
 
 def test_the_tables_are_the_table_files_without_their_bases():
     assert table_names() == tuple(sorted(EXPECTED))
-    with pytest.raises(ValueError, match=r"table9: no such table \(tables: learning_curve, table1, table2, .*table6\)"):
+    with pytest.raises(
+        ValueError, match=r"table9: no such table \(tables: fusion, learning_curve, table1, table2, .*table6\)"
+    ):
         load_table_spec("table9")
     with pytest.raises(ValueError, match="_subset_grid: no such table"):
         load_table_spec("_subset_grid")

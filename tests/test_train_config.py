@@ -77,10 +77,11 @@ def test_what_a_preset_sets_wins_over_the_groups_it_tunes(preset):
 
 
 def test_groups_have_the_issue_options():
-    assert options("model") == ["cnn_lstm", "pilotnet", "resnet18", "resnet50"]
+    assert options("model") == ["cnn_lstm", "pilotnet", "resnet18", "resnet18_late_fusion", "resnet50"]
     assert options("init") == ["imagenet", "random"]
     assert {"smoke", "cpu", "paper"} <= set(options("preset"))
     assert {"grayscale", "diff", "events"} <= set(options("modality"))
+    assert {"voxel", "time_surface", "events_fixed_count", "fusion"} <= set(options("modality"))
 
 
 def test_defaults_and_presets():

@@ -59,6 +59,13 @@ def sequences(
     return local_seq, near, np.zeros(len(t_start), bool)
 
 
+def input_rows(f: h5py.File, representation: Representation) -> tuple[tuple[np.ndarray, ...], np.ndarray]:
+    """The cached rows each window of the open cache ``f`` reads, one array per part of ``representation``, and
+    whether the window has every part's input: what ``InputStore`` serves from (``assemble``, ``evsteer-predict``)."""
+    rows = tuple(part.input_rows(f) for part in representation.parts())
+    return rows, np.logical_and.reduce([(part_rows >= 0).all(axis=1) for part_rows in rows])
+
+
 def assemble(
     caches: list[Path],
     spec: RecordingSpec,
@@ -71,16 +78,15 @@ def assemble(
     default): its windows there are left out, and a fraction split divides what is left."""
     cuts_s = [(0.0, 0.0)] * len(caches) if cuts_s is None else list(cuts_s)
     columns = defaultdict(list)
-    input_rows, first_window = [], []
+    rows_per_recording, first_window = [], []
     sequence_base, sequence_bases = 0, []
     for r, path in enumerate(caches):
         with h5py.File(path, "r") as f:
             t_start, t_end = f["t_start_us"][:], f["t_end_us"][:]
-            rows = tuple(part.input_rows(f) for part in representation.parts())
-            has_input = np.logical_and.reduce([(part_rows >= 0).all(axis=1) for part_rows in rows])
+            rows, has_input = input_rows(f, representation)
             if not has_input.any():
                 raise PreparationError(f"{f.attrs['recording']}: no window has the {representation.name} input")
-            input_rows.append(rows)
+            rows_per_recording.append(rows)
             first_window.append(int(np.argmax(has_input)))
             usable = f["label_valid"][:] & has_input
             span = usable_span(t_start, t_end, cuts_s[r], str(f.attrs["recording"]))
@@ -125,7 +131,7 @@ def assemble(
     train = selected["train"]
     train_windows = [c["window"][train[c["recording"][train] == r]] for r in range(len(caches))]
     fitted = representation.fitted(caches, train_windows)
-    store = InputStore(caches, fitted, input_rows, np.array(first_window, np.intp))
+    store = InputStore(caches, fitted, rows_per_recording, np.array(first_window, np.intp))
     splits = {}
     for name, idx in selected.items():
         labels = c["labels_deg"][idx].astype(np.float32)

@@ -14,7 +14,7 @@ from hydra.utils import instantiate
 from tqdm import tqdm
 
 from evsteer.data.cache import ensure_caches
-from evsteer.data.protocol import sequences, usable_span
+from evsteer.data.protocol import input_rows, sequences, usable_span
 from evsteer.data.representations import Representation
 from evsteer.data.samples import InputStore, SampleSet
 from evsteer.data.settings import PreparationError, Protocol, protocol, recording_spec
@@ -133,8 +133,7 @@ def replay(
     rotated = run_rotation(record, recording) if rotate180 is None else rotate180
     (cache,), _ = ensure_caches([recording], spec, representation, cache_dir, 1, [bool(rotated)])
     with h5py.File(cache, "r") as f:
-        rows = representation.input_rows(f)
-        has_input = (rows >= 0).all(axis=1)
+        rows, has_input = input_rows(f, representation)
         usable = f["label_valid"][:] & has_input
         split = window_splits(record, rules, recording, f, usable)
         keep = usable & (split == only_split if only_split else True)
