@@ -270,6 +270,7 @@ def test_more_events_per_window_than_the_recording_holds_is_named(first, tmp_pat
     assert not (tmp_path / "none.h5").exists()
 
 
+@pytest.mark.slow  # 30 s of training; CI prepares and serves N-event windows above, and trains other modalities
 def test_a_smoke_run_on_n_event_windows_finishes(tmp_path):
     """``evsteer-train preset=smoke modality=events_fixed_count``, in this process (the CLI's own path is tested in
     test_train_pipeline.py), with the fastest model."""
